@@ -179,6 +179,42 @@ fn default_volume() -> f64 {
     DEFAULT_VOLUME_MODULUS
 }
 
+/// How `[suspension]` places the capsules.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Packing {
+    /// Random sequential addition (dilute and moderately dense suspensions, φ ≲ 0.3).
+    #[default]
+    Random,
+    /// Sites of an fcc lattice, filled in a seeded random order (dense suspensions, the
+    /// paper's φ = 0.4).
+    Fcc,
+}
+
+/// `[suspension]`: many capsules of the `[capsule]` kind, placed automatically (the paper's
+/// §3: surfaces at least one lattice spacing apart, clear of the walls).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Suspension {
+    /// Volume fraction φ = N·(4/3)πR³/(Nx Ny Nz); N = round(φ Nx Ny Nz / V).
+    #[serde(default)]
+    pub volume_fraction: Option<f64>,
+    /// Number of capsules N (instead of `volume_fraction`).
+    #[serde(default)]
+    pub count: Option<usize>,
+    #[serde(default)]
+    pub packing: Packing,
+    /// Seed of the placement (the same seed gives the same layout on every machine).
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// Minimum surface gap between capsules at the start, in Δx (the paper: 1).
+    #[serde(default = "default_one")]
+    pub gap: f64,
+}
+fn default_seed() -> u64 {
+    1
+}
+
 /// IB interpolation kernel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -206,6 +242,8 @@ pub struct Config {
     pub flow: Flow,
     pub run: Run,
     pub capsule: Option<Capsule>,
+    #[serde(default)]
+    pub suspension: Option<Suspension>,
     #[serde(default)]
     pub ibm: Ibm,
 }
@@ -518,6 +556,49 @@ fn validate(l: &Loaded) -> Result<(), ConfigError> {
             return err(
                 "flow.reynolds",
                 "capsules need a shear flow: set flow.reynolds or flow.shear_rate > 0".into(),
+            );
+        }
+    }
+    if let Some(s) = &c.suspension {
+        let Some(cap) = &c.capsule else {
+            return err(
+                "suspension.volume_fraction",
+                "a suspension needs a [capsule] section for its capsules' size and membrane".into(),
+            );
+        };
+        if !cap.centres.is_empty() {
+            return err(
+                "capsule.centres",
+                "give either capsule.centres or a [suspension] section, not both".into(),
+            );
+        }
+        match (s.volume_fraction, s.count) {
+            (Some(_), Some(_)) => {
+                return err(
+                    "suspension.count",
+                    "give either suspension.volume_fraction or suspension.count, not both".into(),
+                )
+            }
+            (None, None) => {
+                return err(
+                    "suspension.volume_fraction",
+                    "give suspension.volume_fraction (0 < φ < 0.74) or suspension.count (≥ 1)"
+                        .into(),
+                )
+            }
+            (Some(phi), None) if !(phi.is_finite() && phi > 0.0 && phi < 0.74) => {
+                return err(
+                    "suspension.volume_fraction",
+                    format!("must be in (0, 0.74) (0.74 is the densest sphere packing), got {phi}"),
+                )
+            }
+            (None, Some(0)) => return err("suspension.count", "must be at least 1".into()),
+            _ => {}
+        }
+        if !(s.gap.is_finite() && s.gap >= 0.0) {
+            return err(
+                "suspension.gap",
+                format!("must be a surface gap ≥ 0 in lattice units, got {}", s.gap),
             );
         }
     }

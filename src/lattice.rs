@@ -277,19 +277,19 @@ pub fn guo_source_i<T: Num>(i: usize, u: &[T; 3], force: &[T; 3], uf: T, omega: 
 /// and a part odd in c_i, which halves the arithmetic; the result is the formula of
 /// [`equilibrium_shifted_i`] and [`guo_source_i`] up to rounding.
 #[inline(always)]
-pub fn collide_bgk_guo<T: Num>(f: &mut [T; Q], force: [T; 3], omega: f64) {
-    collide_paired::<T, true>(f, force, omega);
+pub fn collide_bgk_guo<T: Num>(f: &mut [T; Q], force: [T; 3], omega: f64) -> [T; 3] {
+    collide_paired::<T, true>(f, force, omega)
 }
 
 /// BGK collision without a force (the kernel's variant for force-free cells).
 #[inline(always)]
 pub fn collide_bgk<T: Num>(f: &mut [T; Q], omega: f64) {
-    collide_paired::<T, false>(f, [T::splat(0.0); 3], omega);
+    let _ = collide_paired::<T, false>(f, [T::splat(0.0); 3], omega);
 }
 
 #[allow(clippy::absurd_extreme_comparisons, clippy::out_of_bounds_indexing)]
 #[inline(always)]
-fn collide_paired<T: Num, const FORCED: bool>(f: &mut [T; Q], force: [T; 3], omega: f64) {
+fn collide_paired<T: Num, const FORCED: bool>(f: &mut [T; Q], force: [T; 3], omega: f64) -> [T; 3] {
     let (drho, j) = moments(f);
     let rho = drho + T::splat(1.0);
     let inv_rho = rho.recip();
@@ -350,6 +350,7 @@ fn collide_paired<T: Num, const FORCED: bool>(f: &mut [T; Q], force: [T; 3], ome
             f[J] = f[J].mul_add(keep, even - odd);
         }
     });
+    u
 }
 
 /// Shifted populations of the fully developed simple shear u_x = γ̇ (z − z_mid): the

@@ -22,7 +22,7 @@ pub struct Region {
 #[derive(Debug, Error, PartialEq)]
 pub enum PlacementError {
     #[error(
-        "cannot place {requested} capsules of R = {radius} with a surface gap of {gap} by {method}: at most {fits} fit \
+        "cannot place {requested} capsules of (bounding) radius {radius:.3} with a surface gap of {gap} by {method}: at most {fits} fit \
          (φ ≤ {max_phi:.3}); lower suspension.volume_fraction/count{hint}"
     )]
     TooMany {

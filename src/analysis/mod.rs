@@ -12,4 +12,7 @@ pub use fit::{
 pub use plot::{
     plot_deformation, plot_deformation_with, DeformationSeries, PlotError, PlotFiles, PlotOptions,
 };
-pub use stats::{capsule_average, steady_value, Average, StatsError, STEADY_FRACTION};
+pub use stats::{
+    capsule_average, steady_average, steady_value, Average, StatsError, STEADY_BLOCKS,
+    STEADY_FRACTION,
+};

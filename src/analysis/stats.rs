@@ -77,6 +77,51 @@ pub fn steady_value(times: &[f64], values: &[f64]) -> Result<f64, StatsError> {
     Ok(sum / count as f64)
 }
 
+/// Number of consecutive blocks whose means give the error bar of [`steady_average`].
+pub const STEADY_BLOCKS: usize = 5;
+
+/// Mean of `values` over the samples with t ≥ t_last − fraction·(t_last − t_first), with the
+/// error of that time mean from block averaging (Flyvbjerg & Petersen 1989): the window is cut
+/// into [`STEADY_BLOCKS`] consecutive blocks of equal sample count and err = std/√B of the block
+/// means, which is honest for correlated samples as long as a block outlasts the correlation
+/// time. Fewer samples than blocks: err = 0 (no estimate). Times may be in any order.
+pub fn steady_average(times: &[f64], values: &[f64], fraction: f64) -> Result<Average, StatsError> {
+    if times.len() != values.len() {
+        return Err(StatsError::LengthMismatch {
+            times: times.len(),
+            values: values.len(),
+        });
+    }
+    if times.is_empty() {
+        return Err(StatsError::Empty);
+    }
+    check_finite(times)?;
+    check_finite(values)?;
+    let t_first = times.iter().copied().fold(f64::INFINITY, f64::min);
+    let t_last = times.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let t_start = t_last - fraction * (t_last - t_first);
+    let mut window: Vec<(f64, f64)> = times
+        .iter()
+        .zip(values)
+        .filter(|(&t, _)| t >= t_start)
+        .map(|(&t, &v)| (t, v))
+        .collect();
+    window.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let n = window.len();
+    let mean = window.iter().map(|w| w.1).sum::<f64>() / n as f64;
+    if n < STEADY_BLOCKS {
+        return Ok(Average { mean, err: 0.0, n });
+    }
+    let blocks: Vec<f64> = (0..STEADY_BLOCKS)
+        .map(|b| {
+            let part = &window[b * n / STEADY_BLOCKS..(b + 1) * n / STEADY_BLOCKS];
+            part.iter().map(|w| w.1).sum::<f64>() / part.len() as f64
+        })
+        .collect();
+    let err = capsule_average(&blocks)?.err;
+    Ok(Average { mean, err, n })
+}
+
 fn check_finite(values: &[f64]) -> Result<(), StatsError> {
     match values.iter().position(|v| !v.is_finite()) {
         Some(index) => Err(StatsError::NonFinite {
@@ -161,5 +206,28 @@ mod tests {
             steady_value(&[1.0, f64::INFINITY], &[1.0, 2.0]),
             Err(StatsError::NonFinite { index: 1, .. })
         ));
+    }
+
+    #[test]
+    fn steady_average_has_block_errors() {
+        // A constant has no error; the window is the last half.
+        let t: Vec<f64> = (0..=100).map(f64::from).collect();
+        let a = steady_average(&t, &[2.0; 101], 0.5).unwrap();
+        assert_eq!((a.mean, a.err, a.n), (2.0, 0.0, 51));
+        // Alternating ±1 around 3 on 50 samples: every block of 20 averages to 3 → err 0.
+        let v: Vec<f64> = (0..=100)
+            .map(|i| 3.0 + if i % 2 == 0 { 1.0 } else { -1.0 })
+            .collect();
+        let a = steady_average(&t[..100], &v[..100], 1.0).unwrap();
+        assert!((a.mean - 3.0).abs() < 1e-15 && a.err < 1e-15, "{a:?}");
+        // A ramp over the window: block means 1, 3, 5, 7, 9 (blocks of 2 samples of 0..10).
+        let t: Vec<f64> = (0..10).map(f64::from).collect();
+        let a = steady_average(&t, &t, 1.0).unwrap();
+        let expect = capsule_average(&[0.5, 2.5, 4.5, 6.5, 8.5]).unwrap().err;
+        assert!(
+            (a.mean - 4.5).abs() < 1e-15 && (a.err - expect).abs() < 1e-15,
+            "{a:?}"
+        );
+        assert_eq!(steady_average(&[1.0], &[4.0], 0.2).unwrap().err, 0.0);
     }
 }

@@ -80,18 +80,21 @@ fn diff(a: &[f64; 3], b: &[f64; 3], bx: &ContactBox) -> [f64; 3] {
     d
 }
 
-/// A cell list over the box: node indices sorted by cell (counting sort, stable, so the order
-/// within a cell is the node order).
+/// A cell list over some of the nodes: their indices sorted by cell (counting sort, stable, so
+/// the order within a cell is the node order), each entry with its cell.
 struct CellList {
     n: [usize; 3],
     start: Vec<usize>,
+    /// Node indices in cell order.
     nodes: Vec<usize>,
+    /// The cell of each entry of `nodes`.
     cell_of: Vec<usize>,
 }
 
 impl CellList {
-    fn new(pos: &[[f64; 3]], bx: &ContactBox, range: f64) -> Self {
-        if pos.is_empty() {
+    /// The cell list of the nodes `members` (ascending node indices) of `pos`.
+    fn new(pos: &[[f64; 3]], members: &[usize], bx: &ContactBox, range: f64) -> Self {
+        if members.is_empty() {
             return Self {
                 n: [1; 3],
                 start: vec![0, 0],
@@ -106,8 +109,14 @@ impl CellList {
             let (lo, len) = if bx.periodic[k] {
                 (0.0, bx.length[k])
             } else {
-                let lo = pos.iter().map(|p| p[k]).fold(f64::INFINITY, f64::min);
-                let hi = pos.iter().map(|p| p[k]).fold(f64::NEG_INFINITY, f64::max);
+                let lo = members
+                    .iter()
+                    .map(|&i| pos[i][k])
+                    .fold(f64::INFINITY, f64::min);
+                let hi = members
+                    .iter()
+                    .map(|&i| pos[i][k])
+                    .fold(f64::NEG_INFINITY, f64::max);
                 (lo, (hi - lo).max(range))
             };
             // Cells of at least δ0: the 27 neighbouring cells hold every partner.
@@ -126,19 +135,21 @@ impl CellList {
             }
             c[0] + n[0] * (c[1] + n[1] * c[2])
         };
-        let cell_of: Vec<usize> = pos.iter().map(cell).collect();
+        let member_cell: Vec<usize> = members.iter().map(|&i| cell(&pos[i])).collect();
         let total = n[0] * n[1] * n[2];
         let mut start = vec![0usize; total + 1];
-        for &c in &cell_of {
+        for &c in &member_cell {
             start[c + 1] += 1;
         }
         for c in 0..total {
             start[c + 1] += start[c];
         }
         let mut fill = start.clone();
-        let mut nodes = vec![0usize; pos.len()];
-        for (i, &c) in cell_of.iter().enumerate() {
+        let mut nodes = vec![0usize; members.len()];
+        let mut cell_of = vec![0usize; members.len()];
+        for (&i, &c) in members.iter().zip(&member_cell) {
             nodes[fill[c]] = i;
+            cell_of[fill[c]] = c;
             fill[c] += 1;
         }
         Self {
@@ -180,6 +191,65 @@ impl CellList {
     }
 }
 
+/// Capsule-level broad phase: the nodes (ascending) that lie within `reach` of both the
+/// bounding box and the bounding sphere (about the box centre) of another capsule, minimum
+/// image. Every pair of nodes of different capsules closer than `reach` is among them, since
+/// each node of such a pair lies inside its own capsule's box and sphere and so within `reach`
+/// of its partner's. In a suspension most nodes face no other capsule closely, so the cell
+/// list and its searches shrink to the few that do (the sphere excludes what the box of a
+/// diagonal neighbour would let in).
+fn candidates(pos: &[[f64; 3]], owner: &[u32], bx: &ContactBox, reach: f64) -> Vec<usize> {
+    let count = owner.iter().map(|&o| o as usize + 1).max().unwrap_or(0);
+    let mut lo = vec![[f64::INFINITY; 3]; count];
+    let mut hi = vec![[f64::NEG_INFINITY; 3]; count];
+    for (p, &o) in pos.iter().zip(owner) {
+        for k in 0..3 {
+            lo[o as usize][k] = lo[o as usize][k].min(p[k]);
+            hi[o as usize][k] = hi[o as usize][k].max(p[k]);
+        }
+    }
+    let centre: Vec<[f64; 3]> = (0..count)
+        .map(|c| std::array::from_fn(|k| 0.5 * (lo[c][k] + hi[c][k])))
+        .collect();
+    let half: Vec<[f64; 3]> = (0..count)
+        .map(|c| std::array::from_fn(|k| 0.5 * (hi[c][k] - lo[c][k])))
+        .collect();
+    let mut radius2 = vec![0.0f64; count];
+    for (p, &o) in pos.iter().zip(owner) {
+        let c = &centre[o as usize];
+        let r2 = (p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2);
+        radius2[o as usize] = radius2[o as usize].max(r2);
+    }
+    let reach2: Vec<f64> = radius2
+        .iter()
+        .map(|r2| (r2.sqrt() + reach).powi(2))
+        .collect();
+    // Capsules whose boxes, grown by `reach`, overlap (O(N²) box tests: 10⁵ for 400 capsules).
+    let mut near: Vec<Vec<usize>> = vec![Vec::new(); count];
+    for a in 0..count {
+        if lo[a][0] > hi[a][0] {
+            continue; // no nodes
+        }
+        for b in a + 1..count {
+            let d = diff(&centre[b], &centre[a], bx);
+            if (0..3).all(|k| d[k].abs() <= half[a][k] + half[b][k] + reach) {
+                near[a].push(b);
+                near[b].push(a);
+            }
+        }
+    }
+    (0..pos.len())
+        .into_par_iter()
+        .filter(|&i| {
+            near[owner[i] as usize].iter().any(|&b| {
+                let d = diff(&pos[i], &centre[b], bx);
+                (0..3).all(|k| d[k].abs() <= half[b][k] + reach)
+                    && d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= reach2[b]
+            })
+        })
+        .collect()
+}
+
 /// Contact forces on every node (overwrites `out`): node–node repulsion between different
 /// capsules (`owner[i]` is the capsule of node i) and node–wall repulsion.
 pub fn contact_forces(
@@ -191,105 +261,123 @@ pub fn contact_forces(
 ) -> ContactStats {
     assert_eq!(pos.len(), owner.len());
     assert_eq!(pos.len(), out.len());
-    // One capsule (owners are given capsule by capsule): no pairs, only the walls.
-    let single = owner.first() == owner.last();
-    let cells = if single {
-        CellList::new(&[], bx, p.range)
+    // One capsule: no pairs, only the walls.
+    let single = owner.iter().all(|&o| o == owner[0]);
+    let members = if single {
+        Vec::new()
     } else {
-        CellList::new(pos, bx, p.range)
+        candidates(pos, owner, bx, p.range)
     };
-    // Nodes in cell order, so consecutive nodes share their neighbour-cell list; results are
-    // scattered back to node order afterwards. Each node's sum runs over its partners in the
-    // same fixed order whatever the thread count.
+    let cells = CellList::new(pos, &members, bx, p.range);
+    // Candidates in cell order, so consecutive ones share their neighbour-cell list. Each
+    // node's sum runs over its partners in the same fixed order whatever the thread count.
     let range2 = p.range * p.range;
-    let per_node: Vec<([f64; 3], usize, f64, bool)> = cells
-        .nodes
-        .par_iter()
+    let per_entry: Vec<([f64; 3], usize, f64)> = (0..cells.nodes.len())
+        .into_par_iter()
         .map_init(
             || (usize::MAX, Vec::new()),
-            |(last, nb), &i| {
+            |(last, nb), e| {
+                let i = cells.nodes[e];
                 let xi = &pos[i];
                 let mut acc = [0.0; 3];
                 let mut pairs = 0;
                 let mut gap2 = f64::INFINITY;
-                if !single {
-                    let c = cells.cell_of[i];
-                    if c != *last {
-                        cells.neighbours(c, bx, nb);
-                        *last = c;
-                    }
-                    for &c in nb.iter() {
-                        for &j in &cells.nodes[cells.start[c]..cells.start[c + 1]] {
-                            if owner[j] == owner[i] {
-                                continue;
+                let c = cells.cell_of[e];
+                if c != *last {
+                    cells.neighbours(c, bx, nb);
+                    *last = c;
+                }
+                for &c in nb.iter() {
+                    for &j in &cells.nodes[cells.start[c]..cells.start[c + 1]] {
+                        if owner[j] == owner[i] {
+                            continue;
+                        }
+                        let d = diff(xi, &pos[j], bx);
+                        let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+                        gap2 = gap2.min(r2);
+                        if r2 < range2 {
+                            let r = r2.sqrt();
+                            let m = p.magnitude(r);
+                            for k in 0..3 {
+                                acc[k] += m * d[k] / r;
                             }
-                            let d = diff(xi, &pos[j], bx);
-                            let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-                            gap2 = gap2.min(r2);
-                            if r2 < range2 {
-                                let r = r2.sqrt();
-                                let m = p.magnitude(r);
-                                for k in 0..3 {
-                                    acc[k] += m * d[k] / r;
-                                }
-                                pairs += 1;
-                            }
+                            pairs += 1;
                         }
                     }
                 }
-                let mut wall = false;
-                if let Some((lo, hi)) = bx.walls {
-                    let (dl, dh) = (xi[2] - lo, hi - xi[2]);
-                    let (ml, mh) = (p.magnitude(dl.max(1e-12)), p.magnitude(dh.max(1e-12)));
-                    acc[2] += ml - mh;
-                    wall = ml != 0.0 || mh != 0.0;
-                }
-                (acc, pairs, gap2, wall)
+                (acc, pairs, gap2)
             },
         )
         .collect();
-    if single {
-        // The empty cell list holds no nodes: every node is its own entry.
-        for (i, f) in out.iter_mut().enumerate() {
-            let xi = &pos[i];
-            let mut acc = [0.0; 3];
-            if let Some((lo, hi)) = bx.walls {
-                acc[2] +=
-                    p.magnitude((xi[2] - lo).max(1e-12)) - p.magnitude((hi - xi[2]).max(1e-12));
-            }
-            *f = acc;
-        }
-        let wall_nodes = match bx.walls {
-            Some((lo, hi)) => pos
-                .iter()
-                .filter(|x| x[2] - lo < p.range || hi - x[2] < p.range)
-                .count(),
-            None => 0,
-        };
-        return ContactStats {
-            pairs: 0,
-            min_gap: f64::INFINITY,
-            wall_nodes,
-        };
-    }
-    for (&i, r) in cells.nodes.iter().zip(&per_node) {
-        out[i] = r.0;
-    }
-    let per_node: Vec<(usize, f64, bool)> = per_node
-        .into_iter()
-        .map(|(_, p, g, w)| (p, g.sqrt(), w))
-        .collect();
+    out.fill([0.0; 3]);
     let mut s = ContactStats {
         min_gap: f64::INFINITY,
         ..Default::default()
     };
-    for (pairs, gap, wall) in per_node {
-        s.pairs += pairs;
-        s.min_gap = s.min_gap.min(gap);
-        s.wall_nodes += wall as usize;
+    for (&i, r) in cells.nodes.iter().zip(&per_entry) {
+        out[i] = r.0;
+        s.pairs += r.1;
+        s.min_gap = s.min_gap.min(r.2);
     }
     s.pairs /= 2;
+    s.min_gap = s.min_gap.sqrt();
+    if let Some((lo, hi)) = bx.walls {
+        s.wall_nodes = out
+            .par_iter_mut()
+            .zip(pos.par_iter())
+            .map(|(f, x)| {
+                let (ml, mh) = (
+                    p.magnitude((x[2] - lo).max(1e-12)),
+                    p.magnitude((hi - x[2]).max(1e-12)),
+                );
+                f[2] += ml - mh;
+                (ml != 0.0 || mh != 0.0) as usize
+            })
+            .sum();
+    }
     s
+}
+
+/// Smallest distance between nodes of different capsules, looked for up to `cutoff` (a cell
+/// list of cells ≥ `cutoff` over the broad-phase candidates); ∞ when no two capsules come that
+/// close. For the `min_gap` output, at output times.
+pub fn min_distance(pos: &[[f64; 3]], owner: &[u32], bx: &ContactBox, cutoff: f64) -> f64 {
+    assert_eq!(pos.len(), owner.len());
+    if owner.iter().all(|&o| o == owner[0]) {
+        return f64::INFINITY;
+    }
+    let members = candidates(pos, owner, bx, cutoff);
+    let cells = CellList::new(pos, &members, bx, cutoff);
+    let cut2 = cutoff * cutoff;
+    let best = (0..cells.nodes.len())
+        .into_par_iter()
+        .map_init(
+            || (usize::MAX, Vec::new()),
+            |(last, nb), e| {
+                let i = cells.nodes[e];
+                let c = cells.cell_of[e];
+                if c != *last {
+                    cells.neighbours(c, bx, nb);
+                    *last = c;
+                }
+                let mut best = cut2;
+                for &c in nb.iter() {
+                    for &j in &cells.nodes[cells.start[c]..cells.start[c + 1]] {
+                        if owner[j] != owner[i] {
+                            let d = diff(&pos[i], &pos[j], bx);
+                            best = best.min(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+                        }
+                    }
+                }
+                best
+            },
+        )
+        .reduce(|| cut2, f64::min);
+    if best >= cut2 {
+        f64::INFINITY
+    } else {
+        best.sqrt()
+    }
 }
 
 #[cfg(test)]
@@ -497,5 +585,39 @@ mod tests {
             .flatten()
             .zip(b.iter().flatten())
             .all(|(x, y)| x.to_bits() == y.to_bits()));
+    }
+
+    #[test]
+    fn min_distance_matches_brute_force() {
+        let bx = ContactBox {
+            length: [9.0, 8.0, 7.0],
+            periodic: [true, true, false],
+            walls: Some((-0.5, 6.5)),
+        };
+        for seed in 1..6 {
+            let (pos, owner) = random_nodes(300, &bx, 4, seed);
+            let mut brute = f64::INFINITY;
+            for i in 0..pos.len() {
+                for j in 0..i {
+                    if owner[i] != owner[j] {
+                        let d = diff(&pos[i], &pos[j], &bx);
+                        brute = brute.min((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt());
+                    }
+                }
+            }
+            for cutoff in [0.5, 2.0, 3.0] {
+                let m = min_distance(&pos, &owner, &bx, cutoff);
+                if brute < cutoff {
+                    assert_eq!(m, brute, "seed {seed} cutoff {cutoff}");
+                } else {
+                    assert_eq!(m, f64::INFINITY, "seed {seed} cutoff {cutoff}");
+                }
+            }
+        }
+        assert_eq!(
+            min_distance(&[[0.0; 3], [0.1; 3]], &[0, 0], &bx, 3.0),
+            f64::INFINITY,
+            "one capsule has no gap"
+        );
     }
 }

@@ -93,6 +93,42 @@ impl ForceField {
         self.touched.clear();
     }
 
+    /// Runs `f` on consecutive slabs of `rows` rows (the last one shorter), in parallel: each
+    /// slab owns its cells, so spreading can add to disjoint parts of the field at once. The
+    /// slab boundaries depend only on `rows`, never on the thread count. `f` gets the slab's
+    /// first row and the slab.
+    pub fn par_slabs(&mut self, rows: usize, f: impl Fn(usize, &mut ForceSlab) + Sync) {
+        use rayon::prelude::*;
+        let nx = self.nx;
+        let rows = rows.max(1);
+        let touched: Vec<Vec<usize>> = self
+            .fx
+            .par_chunks_mut(rows * nx)
+            .zip(self.fy.par_chunks_mut(rows * nx))
+            .zip(self.fz.par_chunks_mut(rows * nx))
+            .zip(self.active.par_chunks_mut(rows))
+            .zip(self.dirty.par_chunks_mut(rows))
+            .enumerate()
+            .map(|(k, ((((fx, fy), fz), active), dirty))| {
+                let mut slab = ForceSlab {
+                    nx,
+                    row0: k * rows,
+                    fx,
+                    fy,
+                    fz,
+                    active,
+                    dirty,
+                    touched: Vec::new(),
+                };
+                f(k * rows, &mut slab);
+                slab.touched
+            })
+            .collect();
+        for t in touched {
+            self.touched.extend(t);
+        }
+    }
+
     /// Σ_x F(x), summed in a fixed order.
     pub fn total(&self) -> [f64; 3] {
         let mut t = [0.0; 3];
@@ -105,6 +141,40 @@ impl ForceField {
             }
         }
         t
+    }
+}
+
+/// A run of whole rows of a [`ForceField`], lent to one task by [`ForceField::par_slabs`].
+pub struct ForceSlab<'a> {
+    nx: usize,
+    row0: usize,
+    fx: &'a mut [f64],
+    fy: &'a mut [f64],
+    fz: &'a mut [f64],
+    active: &'a mut [bool],
+    dirty: &'a mut [bool],
+    touched: Vec<usize>,
+}
+
+impl ForceSlab<'_> {
+    /// Rows `row0..row0 + len` of the field.
+    pub fn rows(&self) -> std::ops::Range<usize> {
+        self.row0..self.row0 + self.active.len()
+    }
+
+    /// Adds `f` to cell x of row `row` (= y + ny z, one of this slab's rows).
+    #[inline]
+    pub fn add(&mut self, row: usize, x: usize, f: [f64; 3]) {
+        let r = row - self.row0;
+        if !self.dirty[r] {
+            self.dirty[r] = true;
+            self.active[r] = true;
+            self.touched.push(row);
+        }
+        let i = r * self.nx + x;
+        self.fx[i] += f[0];
+        self.fy[i] += f[1];
+        self.fz[i] += f[2];
     }
 }
 

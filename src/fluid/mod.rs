@@ -70,6 +70,12 @@ pub struct Fluid<S: Storage> {
     pub force: ForceField,
     steps: u64,
     wall: WallExchange,
+    /// The velocity u of the last step in the cells of forced rows, as the collision computed
+    /// it (dense index, the three components of a cell together: one cache line serves the
+    /// interpolation of a stencil row), when kept ([`Fluid::keep_step_velocity`]).
+    step_u: Option<Vec<[f64; 3]>>,
+    /// The step count at which `step_u` was written (u64::MAX: never).
+    step_u_at: u64,
 }
 
 /// Raw pointer that may be shared by the plane tasks: each task writes disjoint cells.
@@ -106,6 +112,30 @@ impl<S: Storage> Fluid<S> {
             force: ForceField::new(nx, ny, nz),
             steps: 0,
             wall: WallExchange::default(),
+            step_u: None,
+            step_u_at: u64::MAX,
+        }
+    }
+
+    /// Keep (or stop keeping) the velocity of each step in the forced rows, as the collision
+    /// computed it: what the immersed boundary interpolates ([`Self::step_velocity`]) without
+    /// reading the 19 populations of every stencil cell again. Costs 24 bytes per cell of
+    /// memory and 24 bytes of writes per forced cell and step.
+    pub fn keep_step_velocity(&mut self, on: bool) {
+        self.step_u = on.then(|| vec![[0.0; 3]; self.cells()]);
+        self.step_u_at = u64::MAX;
+    }
+
+    /// The velocity of the last step at cell `idx`: the kept value in a forced row, else
+    /// [`Self::velocity`] (equal to it up to rounding: both are u = (Σ c f + F/2)/ρ of the
+    /// step, DESIGN.md §2).
+    #[inline]
+    pub fn step_velocity(&self, idx: usize) -> [f64; 3] {
+        match &self.step_u {
+            Some(u) if self.step_u_at == self.steps && self.force.row_active(idx / self.nx) => {
+                u[idx]
+            }
+            _ => self.velocity(idx),
         }
     }
 
@@ -160,6 +190,7 @@ impl<S: Storage> Fluid<S> {
         for (i, v) in f.iter().enumerate() {
             self.f[i * self.stride + m] = S::store(*v);
         }
+        self.step_u_at = u64::MAX;
     }
 
     /// Sets every cell to the fully developed simple shear u_x = γ̇ (z − z_mid) with
@@ -225,6 +256,7 @@ impl<S: Storage> Fluid<S> {
     /// One time step: stream (pull) and collide with the current force field, walls included.
     pub fn step(&mut self) {
         let dst = SharedMut(self.g.as_mut_ptr());
+        let vel = self.step_u.as_mut().map(|u| SharedMut(u.as_mut_ptr()));
         let this = &*self;
         let rows = this.rows_per_block();
         let per_plane = this.ny.div_ceil(rows);
@@ -240,13 +272,13 @@ impl<S: Storage> Fluid<S> {
                     // SAFETY: each block of rows is written by exactly one task.
                     unsafe {
                         if this.plane_touches_wall(z) || this.nx < 2 * LANES {
-                            this.update_block(y0, y1, z, scratch, dst, &mut ex);
+                            this.update_block(y0, y1, z, scratch, dst, vel, &mut ex);
                         } else {
                             for y in y0..y1 {
                                 if this.force.row_active(y + this.ny * z) {
-                                    this.update_row_direct::<true>(y, z, dst);
+                                    this.update_row_direct::<true>(y, z, dst, vel);
                                 } else {
-                                    this.update_row_direct::<false>(y, z, dst);
+                                    this.update_row_direct::<false>(y, z, dst, None);
                                 }
                             }
                         }
@@ -266,6 +298,9 @@ impl<S: Storage> Fluid<S> {
         self.wall = wall;
         std::mem::swap(&mut self.f, &mut self.g);
         self.steps += 1;
+        if self.step_u.is_some() {
+            self.step_u_at = self.steps;
+        }
     }
 
     /// Does plane z have links through a wall?
@@ -280,7 +315,13 @@ impl<S: Storage> Fluid<S> {
     ///
     /// # Safety
     /// As [`Self::update_block`]; the row must not touch a wall and nx ≥ 2·LANES.
-    unsafe fn update_row_direct<const FORCED: bool>(&self, y: usize, z: usize, dst: SharedMut<S>) {
+    unsafe fn update_row_direct<const FORCED: bool>(
+        &self,
+        y: usize,
+        z: usize,
+        dst: SharedMut<S>,
+        vel: Option<SharedMut<[f64; 3]>>,
+    ) {
         type V<S> = <S as Storage>::Lane;
         let l_ = <V<S> as RowLane<S>>::L;
         let (nx, ny, nz, pitch) = (self.nx, self.ny, self.nz, self.pitch);
@@ -327,7 +368,12 @@ impl<S: Storage> Fluid<S> {
                         *force[a].add(if edge { (x0 + l).min(nx - 1) } else { x0 + l })
                     });
                 }
-                lattice::collide_bgk_guo(&mut fl, fv, omega);
+                let u = lattice::collide_bgk_guo(&mut fl, fv, omega);
+                if let Some(vel) = vel {
+                    for l in 0..l_.min(nx - x0) {
+                        *vel.0.add(fbase + x0 + l) = [u[0].lane(l), u[1].lane(l), u[2].lane(l)];
+                    }
+                }
             } else {
                 lattice::collide_bgk(&mut fl, omega);
             }
@@ -349,6 +395,8 @@ impl<S: Storage> Fluid<S> {
     /// # Safety
     /// `dst` must point to a population array of this fluid's layout, and no other thread may
     /// write these rows concurrently.
+    // The kernel's whole context (rows, buffers, outputs) in one call on the hot path.
+    #[allow(clippy::too_many_arguments)]
     unsafe fn update_block(
         &self,
         y0: usize,
@@ -356,6 +404,7 @@ impl<S: Storage> Fluid<S> {
         z: usize,
         scratch: &mut [f64],
         dst: SharedMut<S>,
+        vel: Option<SharedMut<[f64; 3]>>,
         ex: &mut WallExchange,
     ) {
         let (nx, ny, nz, pitch) = (self.nx, self.ny, self.nz, self.pitch);
@@ -405,9 +454,16 @@ impl<S: Storage> Fluid<S> {
                 &self.force.fy[r.clone()],
                 &self.force.fz[r],
             ];
-            collide_cells::<true>(&mut scratch[..Q * len], len, force, self.omega);
+            let vel = vel.map(|v| std::slice::from_raw_parts_mut(v.0.add(fbase), len));
+            collide_cells::<true>(&mut scratch[..Q * len], len, force, self.omega, vel);
         } else {
-            collide_cells::<false>(&mut scratch[..Q * len], len, [&[], &[], &[]], self.omega);
+            collide_cells::<false>(
+                &mut scratch[..Q * len],
+                len,
+                [&[], &[], &[]],
+                self.omega,
+                None,
+            );
         }
         for i in 0..Q {
             for y in y0..y1 {
@@ -555,6 +611,7 @@ impl<S: Storage> Fluid<S> {
             }
         }
         self.steps = steps;
+        self.step_u_at = u64::MAX;
         Ok(())
     }
 }
@@ -609,6 +666,7 @@ fn collide_cells<const FORCED: bool>(
     nx: usize,
     force: [&[f64]; 3],
     omega: f64,
+    mut vel: Option<&mut [[f64; 3]]>,
 ) {
     use lattice::Lanes;
     let blocks = nx / LANES;
@@ -623,7 +681,12 @@ fn collide_cells<const FORCED: bool>(
             for a in 0..3 {
                 fv[a].0.copy_from_slice(&force[a][x0..][..LANES]);
             }
-            lattice::collide_bgk_guo(&mut f, fv, omega);
+            let u = lattice::collide_bgk_guo(&mut f, fv, omega);
+            if let Some(v) = vel.as_mut() {
+                for l in 0..LANES {
+                    v[x0 + l] = [u[0].0[l], u[1].0[l], u[2].0[l]];
+                }
+            }
         } else {
             lattice::collide_bgk(&mut f, omega);
         }
@@ -637,7 +700,11 @@ fn collide_cells<const FORCED: bool>(
             f[i] = scratch[i * nx + x];
         }
         if FORCED {
-            lattice::collide_bgk_guo(&mut f, [force[0][x], force[1][x], force[2][x]], omega);
+            let u =
+                lattice::collide_bgk_guo(&mut f, [force[0][x], force[1][x], force[2][x]], omega);
+            if let Some(v) = vel.as_mut() {
+                v[x] = u;
+            }
         } else {
             lattice::collide_bgk(&mut f, omega);
         }

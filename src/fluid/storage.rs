@@ -31,6 +31,8 @@ pub trait RowLane<S>: Num {
     /// # Safety
     /// `p` valid for `L` reads.
     unsafe fn load(p: *const S) -> Self;
+    /// Lane l as f64.
+    fn lane(&self, l: usize) -> f64;
 }
 
 impl RowLane<f64> for Lanes<8> {
@@ -54,6 +56,10 @@ impl RowLane<f64> for Lanes<8> {
     #[inline(always)]
     unsafe fn load(p: *const f64) -> Self {
         Lanes(p.cast::<[f64; 8]>().read_unaligned())
+    }
+    #[inline(always)]
+    fn lane(&self, l: usize) -> f64 {
+        self.0[l]
     }
 }
 
@@ -85,6 +91,10 @@ impl RowLane<f32> for Lanes32<16> {
     #[inline(always)]
     unsafe fn load(p: *const f32) -> Self {
         Lanes32(p.cast::<[f32; 16]>().read_unaligned())
+    }
+    #[inline(always)]
+    fn lane(&self, l: usize) -> f64 {
+        self.0[l] as f64
     }
 }
 

@@ -390,3 +390,42 @@ fn vectorised_rows_are_exact_too() {
     }
     assert!(((fl.mass() - m0) / m0).abs() < 1e-13);
 }
+
+/// The velocity kept from the collision equals the one recomputed from the stored populations
+/// (the same u = (Σ c f + F/2)/ρ of the step), in vectorised interior rows, wall planes and a
+/// box too narrow for the vector kernel, in both precisions; rows without force fall back to
+/// the recomputation.
+#[test]
+fn kept_step_velocity_equals_the_recomputed_one() {
+    fn check<S: Storage>(size: [usize; 3], tol: f64) {
+        let mut fl = Fluid::<S>::new(size, 0.8, walls(0.01));
+        fl.init_couette(2.0 * 0.01 / size[2] as f64);
+        fl.keep_step_velocity(true);
+        let cells = fl.cells();
+        for step in 0..20 {
+            fl.force.clear();
+            for k in 0..40 {
+                let idx = (k * 7919 + step * 104_729) % cells;
+                let s = 1e-4 * ((k % 5) as f64 - 2.0);
+                fl.force.add(idx, [s, -0.5 * s, 0.25 * s]);
+            }
+            fl.step();
+            let mut forced = 0;
+            for idx in 0..cells {
+                let (a, b) = (fl.step_velocity(idx), fl.velocity(idx));
+                forced += fl.force.row_active(idx / size[0]) as usize;
+                for c in 0..3 {
+                    assert!(
+                        (a[c] - b[c]).abs() <= tol,
+                        "{} {size:?} step {step} cell {idx}: {a:?} vs {b:?}",
+                        S::NAME
+                    );
+                }
+            }
+            assert!(forced > 0);
+        }
+    }
+    check::<f64>([37, 5, 6], 1e-16);
+    check::<f64>([5, 4, 7], 1e-16);
+    check::<f32>([40, 4, 6], 2e-9);
+}

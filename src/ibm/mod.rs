@@ -7,10 +7,14 @@
 //! shape); only lattice indices wrap in x and y (and in z for a periodic box). No ghost copies:
 //! every force is spread exactly once, so Σ_x F = Σ_i φ_i to round-off.
 
+// Stencil loops over the three axes read best with an index.
+#![allow(clippy::needless_range_loop)]
+
 pub mod kernel;
 
 use crate::config::KernelKind;
 use crate::fluid::ForceField;
+use kernel::MAX_WIDTH;
 use rayon::prelude::*;
 
 /// Where the lattice ends, for the stencils.
@@ -67,19 +71,38 @@ impl Grid {
     /// Calls `f(cell, weight)` for every lattice cell of the stencil.
     #[inline]
     fn for_each(&self, s: &Stencil3, mut f: impl FnMut(usize, f64)) {
-        let [nx, ny, nz] = self.size.map(|n| n as i64);
+        let [nx, ny, _] = self.size;
+        let (xs, ys, zs) = self.wrapped(s);
         for c in 0..s.sz.width {
-            let z = (s.sz.first + c as i64).rem_euclid(nz) as usize;
             for b in 0..s.sy.width {
-                let y = (s.sy.first + b as i64).rem_euclid(ny) as usize;
                 let wyz = s.sy.weights[b] * s.sz.weights[c];
-                let row = nx as usize * (y + ny as usize * z);
+                let row = nx * (ys[b] + ny * zs[c]);
                 for a in 0..s.sx.width {
-                    let x = (s.sx.first + a as i64).rem_euclid(nx) as usize;
-                    f(row + x, s.sx.weights[a] * wyz);
+                    f(row + xs[a], s.sx.weights[a] * wyz);
                 }
             }
         }
+    }
+
+    /// The wrapped lattice indices of a stencil along x, y and z: one Euclidean remainder per
+    /// axis (node coordinates stay unwrapped and may lie many box lengths away), then steps.
+    #[inline]
+    fn wrapped(
+        &self,
+        s: &Stencil3,
+    ) -> ([usize; MAX_WIDTH], [usize; MAX_WIDTH], [usize; MAX_WIDTH]) {
+        #[inline]
+        fn axis(st: &kernel::Stencil1, n: usize) -> [usize; MAX_WIDTH] {
+            let first = st.first.rem_euclid(n as i64) as usize;
+            let mut out = [0; MAX_WIDTH];
+            for (k, o) in out.iter_mut().enumerate().take(st.width) {
+                let v = first + k;
+                *o = if v < n { v } else { v % n };
+            }
+            out
+        }
+        let [nx, ny, nz] = self.size;
+        (axis(&s.sx, nx), axis(&s.sy, ny), axis(&s.sz, nz))
     }
 }
 
@@ -107,8 +130,16 @@ pub fn check_inside(
     Ok(())
 }
 
-/// Spreads nodal forces onto the force field (added to what it holds), in node order, so the
-/// result is independent of the thread count. Nodes must have passed [`check_inside`].
+/// Lattice planes per slab of the parallel spreading: small enough for many slabs per thread,
+/// large enough that most stencils fall in one slab.
+const SLAB_PLANES: usize = 4;
+
+/// Spreads nodal forces onto the force field (added to what it holds), in parallel over slabs
+/// of [`SLAB_PLANES`] lattice planes: each slab adds the contributions of the nodes whose
+/// stencils reach it, to its own cells only. Nodes are visited by the plane their stencil
+/// starts in, then in node order, so every cell sums its contributions in an order fixed by the
+/// node positions alone: the result does not depend on the thread count. Nodes must have
+/// passed [`check_inside`].
 pub fn spread(
     grid: &Grid,
     k: KernelKind,
@@ -116,14 +147,69 @@ pub fn spread(
     forces: &[[f64; 3]],
     field: &mut ForceField,
 ) {
-    for (p, f) in positions.iter().zip(forces) {
-        let s = grid
-            .stencil(k, *p)
-            .expect("node outside the fluid: call check_inside first");
-        grid.for_each(&s, |cell, w| {
-            field.add(cell, [w * f[0], w * f[1], w * f[2]])
-        });
+    let [_, ny, nz] = grid.size;
+    let stencil = |p: &[f64; 3]| {
+        grid.stencil(k, *p)
+            .expect("node outside the fluid: call check_inside first")
+    };
+    // Nodes bucketed by the (wrapped) plane their stencil starts in; stable, so in node order
+    // within a plane.
+    let first: Vec<u32> = positions
+        .par_iter()
+        .map(|p| stencil(p).sz.first.rem_euclid(nz as i64) as u32)
+        .collect();
+    let mut start = vec![0usize; nz + 1];
+    for &z in &first {
+        start[z as usize + 1] += 1;
     }
+    for z in 0..nz {
+        start[z + 1] += start[z];
+    }
+    let mut fill = start.clone();
+    let mut order = vec![0u32; positions.len()];
+    for (n, &z) in first.iter().enumerate() {
+        order[fill[z as usize]] = n as u32;
+        fill[z as usize] += 1;
+    }
+    let width = k.stencil(0.25).width as i64;
+    field.par_slabs(SLAB_PLANES * ny, |row0, slab| {
+        let z0 = row0 / ny;
+        let z1 = (z0 + SLAB_PLANES).min(nz);
+        // Stencils starting in planes z0 − (width − 1) … z1 − 1 reach the slab; in a periodic
+        // box smaller than that range each plane is visited once.
+        let lo = z0 as i64 - (width - 1);
+        let planes = (z1 as i64 - lo).min(nz as i64);
+        for t in 0..planes {
+            let p = lo + t;
+            let plane = if grid.periodic_z {
+                p.rem_euclid(nz as i64) as usize
+            } else if p < 0 {
+                continue;
+            } else {
+                p as usize
+            };
+            for &n in &order[start[plane]..start[plane + 1]] {
+                let n = n as usize;
+                let s = stencil(&positions[n]);
+                let (xs, ys, zs) = grid.wrapped(&s);
+                let f = forces[n];
+                for c in 0..s.sz.width {
+                    let z = zs[c];
+                    if z < z0 || z >= z1 {
+                        continue;
+                    }
+                    for b in 0..s.sy.width {
+                        let wyz = s.sy.weights[b] * s.sz.weights[c];
+                        let row = ys[b] + ny * z;
+                        for a in 0..s.sx.width {
+                            let w = s.sx.weights[a] * wyz;
+                            slab.add(row, xs[a], [w * f[0], w * f[1], w * f[2]]);
+                        }
+                    }
+                }
+            }
+        }
+    });
 }
 
 /// Interpolates the fluid velocity (via `velocity(cell)`) at every node, in parallel.
@@ -131,7 +217,7 @@ pub fn interpolate(
     grid: &Grid,
     k: KernelKind,
     positions: &[[f64; 3]],
-    velocity: &(dyn Fn(usize) -> [f64; 3] + Sync),
+    velocity: impl Fn(usize) -> [f64; 3] + Sync,
     out: &mut [[f64; 3]],
 ) {
     out.par_iter_mut()
@@ -207,7 +293,7 @@ mod tests {
         for k in ALL {
             let pos = [[3.3, 2.7, 4.45], [-0.5, 5.9, 2.6], [20.25, -7.1, 6.0]];
             let mut out = [[0.0; 3]; 3];
-            interpolate(&g, k, &pos, &vel, &mut out);
+            interpolate(&g, k, &pos, vel, &mut out);
             for (p, u) in pos.iter().zip(&out) {
                 let e = [0.1 + 0.02 * p[2], -0.03 * p[2], 0.5];
                 for a in 0..3 {
@@ -235,5 +321,58 @@ mod tests {
         // The 2-point kernel reaches planes 0 and 1 from z = 0.7: fine.
         assert!(check_inside(&g, KernelKind::TwoPoint, &[[1.0, 1.0, 0.7]], |n| (0, n)).is_ok());
         assert!(check_inside(&g, KernelKind::TwoPoint, &[[1.0, 1.0, 8.2]], |n| (0, n)).is_err());
+    }
+
+    /// The slab-parallel spreading against the plain node-by-node sum, and bitwise the same with
+    /// 1 and 3 threads, between walls and in periodic boxes (one thinner than a stencil).
+    #[test]
+    fn parallel_spreading_matches_the_serial_sum_for_any_thread_count() {
+        for (size, periodic_z) in [([9, 7, 23], false), ([6, 5, 9], true), ([5, 4, 3], true)] {
+            let g = Grid { size, periodic_z };
+            let mut pos = Vec::new();
+            let mut frc = Vec::new();
+            let mut r = 0.123_f64;
+            let mut next = || {
+                r = (r * 9301.0 + 49297.0) % 233280.0 / 233280.0;
+                r
+            };
+            for _ in 0..500 {
+                let z = if periodic_z {
+                    -5.0 + 20.0 * next()
+                } else {
+                    2.0 + (size[2] as f64 - 5.0) * next()
+                };
+                pos.push([-10.0 + 30.0 * next(), 20.0 * next(), z]);
+                frc.push([next() - 0.5, next() - 0.5, next() - 0.5]);
+            }
+            for k in ALL {
+                let run = |threads: usize| {
+                    let pool = rayon::ThreadPoolBuilder::new()
+                        .num_threads(threads)
+                        .build()
+                        .unwrap();
+                    let mut field = ForceField::new(size[0], size[1], size[2]);
+                    pool.install(|| spread(&g, k, &pos, &frc, &mut field));
+                    field
+                };
+                let (a, b) = (run(1), run(3));
+                let mut serial = ForceField::new(size[0], size[1], size[2]);
+                for (p, f) in pos.iter().zip(&frc) {
+                    let s = g.stencil(k, *p).unwrap();
+                    g.for_each(&s, |cell, w| {
+                        serial.add(cell, [w * f[0], w * f[1], w * f[2]])
+                    });
+                }
+                let n = size.iter().product::<usize>();
+                for c in 0..n {
+                    let (fa, fb, fs) = (a.get(c), b.get(c), serial.get(c));
+                    for d in 0..3 {
+                        assert_eq!(fa[d].to_bits(), fb[d].to_bits(), "{k:?} {size:?} cell {c}");
+                        assert!((fa[d] - fs[d]).abs() < 1e-13, "{k:?} {size:?} cell {c}");
+                    }
+                    assert_eq!(a.row_active(c / size[0]), serial.row_active(c / size[0]));
+                }
+            }
+        }
     }
 }

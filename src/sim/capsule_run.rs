@@ -8,8 +8,10 @@ use crate::io::checkpoint::Checkpoint;
 use crate::io::csv::CsvWriter;
 use crate::io::vtk::{self, Array};
 use crate::membrane::{mesh_io, Capsules, LawKind, MembraneParams, Mesh};
-use crate::sim::coupled::Coupled;
+use crate::shape::Shape;
+use crate::sim::coupled::{Coupled, Stresslets};
 use crate::sim::driver::{self, Outcome, RunOptions};
+use crate::sim::suspension::{self, SUSPENSION_COLUMNS};
 use crate::sim::{build_fluid, config_text, fluid_checkpoint, write_resolved, FluidOutput};
 use crate::units::Derived;
 use anyhow::{bail, Context, Result};
@@ -17,7 +19,7 @@ use serde_json::json;
 use std::path::Path;
 
 /// Columns of `capsules.csv`.
-pub const CAPSULE_COLUMNS: [&str; 17] = [
+pub const CAPSULE_COLUMNS: [&str; 18] = [
     "step",
     "time",
     "capsule",
@@ -35,6 +37,7 @@ pub const CAPSULE_COLUMNS: [&str; 17] = [
     "sxz_viscous",
     "energy",
     "max_speed",
+    "sxz_contact",
 ];
 
 /// The capsule mesh of a configuration, centred at the origin, with equivalent radius R.
@@ -80,14 +83,14 @@ pub fn build(l: &Loaded, d: &Derived, base: &Path) -> Result<Coupled> {
     let cap = c.capsule.as_ref().context("no [capsule] section")?;
     let mesh = template_mesh(l, base)?;
     let mut capsules = Capsules::new(membrane_params(l, d)?)?;
-    let t = capsules.add_template(mesh)?;
     let [nx, ny, nz] = c.domain.size.map(|n| n as f64);
-    let centres = if cap.centres.is_empty() {
-        vec![[(nx - 1.0) / 2.0, (ny - 1.0) / 2.0, (nz - 1.0) / 2.0]]
-    } else {
-        cap.centres.clone()
-    };
     let reach = c.ibm.kernel.reach();
+    let centres = suspension::centres(l, &mesh, reach)?;
+    let t = capsules.add_template(mesh)?;
+    let (key, gap) = match &c.suspension {
+        Some(s) => ("suspension", s.gap),
+        None => ("capsule.centres", 1.0),
+    };
     for (k, ctr) in centres.iter().enumerate() {
         let idx = capsules.add_capsule(t, *ctr)?;
         if c.domain.boundary_z == BoundaryZ::Walls {
@@ -100,9 +103,9 @@ pub fn build(l: &Loaded, d: &Derived, base: &Path) -> Result<Coupled> {
             let (min_z, max_z) = (reach + 0.5, nz - 1.5 - reach);
             if lo <= min_z || hi >= max_z {
                 bail!(
-                    "config key `capsule.centres` ({}): capsule {k} at {ctr:?} spans z = {lo:.2}..{hi:.2}; its membrane must stay \
+                    "config key `{key}` ({}): capsule {k} at {ctr:?} spans z = {lo:.2}..{hi:.2}; its membrane must stay \
                      farther than the kernel reach + 1 from the walls, z in ({min_z}, {max_z})",
-                    l.source.locate("capsule.centres")
+                    l.source.locate(key)
                 );
             }
         }
@@ -112,17 +115,17 @@ pub fn build(l: &Loaded, d: &Derived, base: &Path) -> Result<Coupled> {
     let region = crate::placement::Region {
         size: [nx, ny, nz],
         radius: cap.radius,
-        gap: 1.0,
+        gap,
         z_range: (c.domain.boundary_z == BoundaryZ::Walls).then_some((0.0, nz)),
     };
     for a in 0..centres.len() {
         for b in a + 1..centres.len() {
             let d = region.distance(&centres[a], &centres[b]);
-            if d < 2.0 * cap.radius + 1.0 - 1e-9 {
+            if d < 2.0 * cap.radius + gap - 1e-9 {
                 bail!(
-                    "config key `capsule.centres` ({}): capsules {a} and {b} are {d:.2} apart, less than 2R + 1 = {:.2}",
-                    l.source.locate("capsule.centres"),
-                    2.0 * cap.radius + 1.0
+                    "config key `{key}` ({}): capsules {a} and {b} are {d:.2} apart, less than 2R + gap = {:.2}",
+                    l.source.locate(key),
+                    2.0 * cap.radius + gap
                 );
             }
         }
@@ -132,22 +135,26 @@ pub fn build(l: &Loaded, d: &Derived, base: &Path) -> Result<Coupled> {
     Ok(Coupled::new(fluid, capsules, c.ibm.kernel, periodic_z))
 }
 
-/// One output row per capsule; returns the capsule-averaged D.
-fn write_capsule_rows(sys: &Coupled, d: &Derived, step: u64, csv: &mut CsvWriter) -> Result<f64> {
-    let shapes = sys.capsules.shapes();
+/// One output row per capsule (stresslets in lattice units).
+fn write_capsule_rows(
+    sys: &Coupled,
+    d: &Derived,
+    step: u64,
+    shapes: &[Shape],
+    stresslets: &[Stresslets],
+    csv: &mut CsvWriter,
+) -> Result<()> {
     let stats = sys.capsules.stats();
-    let mut mean_d = 0.0;
-    for (c, sh) in shapes.iter().enumerate() {
+    for (c, (sh, st)) in shapes.iter().zip(stresslets).enumerate() {
         let tpl = sys.capsules.template(sys.capsules.template_of(c));
         let v0 = tpl.reference.volume0;
         let a0 = tpl.reference.area0;
-        let (se, sv) = sys.stresslets(c, sh.centroid);
         let r = sys.capsules.node_range(c);
         let vmax = sys.velocities[r]
             .iter()
             .map(|u| (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt())
             .fold(0.0, f64::max);
-        let st = stats.get(c).copied().unwrap_or_default();
+        let energy = stats.get(c).copied().unwrap_or_default().total_energy();
         csv.row(&[
             step as f64,
             d.time_of(step),
@@ -162,14 +169,14 @@ fn write_capsule_rows(sys: &Coupled, d: &Derived, step: u64, csv: &mut CsvWriter
             sh.centroid[2],
             sh.volume / v0 - 1.0,
             sh.area / a0 - 1.0,
-            se[4],
-            sv[4],
-            st.total_energy(),
+            st.elastic[4],
+            st.viscous[4],
+            energy,
             vmax,
+            st.contact[4],
         ])?;
-        mean_d += sh.deformation;
     }
-    Ok(mean_d / shapes.len().max(1) as f64)
+    Ok(())
 }
 
 /// Membranes as one `.vtp` (all capsules): node force and velocity, capsule id; per-face strain
@@ -284,7 +291,7 @@ pub fn run_capsules_from(
     let d = Derived::from_config(&l.config);
     let config = config_text(l, ck.as_ref())?;
     let mut sys = build(l, &d, base)?;
-    let (fluid_out, caps_csv, membrane_series, first) = match &ck {
+    let (fluid_out, caps_csv, susp_csv, membrane_series, first) = match &ck {
         None => {
             std::fs::create_dir_all(dir)
                 .with_context(|| format!("creating output folder {}", dir.display()))?;
@@ -293,6 +300,7 @@ pub fn run_capsules_from(
             (
                 FluidOutput::create(dir, &d, &*sys.fluid)?,
                 CsvWriter::create(&dir.join("capsules.csv"), &CAPSULE_COLUMNS)?,
+                CsvWriter::create(&dir.join("suspension.csv"), &SUSPENSION_COLUMNS)?,
                 vtk::Series::new(dir.join("membranes.pvd")),
                 0,
             )
@@ -317,6 +325,8 @@ pub fn run_capsules_from(
                 FluidOutput::resume(dir, ck.mass0, ck.step)?,
                 CsvWriter::resume(&dir.join("capsules.csv"), &CAPSULE_COLUMNS, ck.step)
                     .context("reopening capsules.csv")?,
+                CsvWriter::resume(&dir.join("suspension.csv"), &SUSPENSION_COLUMNS, ck.step)
+                    .context("reopening suspension.csv")?,
                 vtk::Series::resume(dir.join("membranes.pvd"), ck.step)
                     .context("reopening membranes.pvd")?,
                 ck.step + 1,
@@ -328,6 +338,7 @@ pub fn run_capsules_from(
         d: &d,
         fluid_out,
         caps_csv,
+        susp_csv,
         membrane_series,
         vtk_dir: dir.join("vtk"),
         config,
@@ -361,6 +372,7 @@ struct CapsuleRun<'a> {
     d: &'a Derived,
     fluid_out: FluidOutput,
     caps_csv: CsvWriter,
+    susp_csv: CsvWriter,
     membrane_series: vtk::Series,
     vtk_dir: std::path::PathBuf,
     config: String,
@@ -382,9 +394,25 @@ impl driver::Stepper for CapsuleRun<'_> {
     }
     fn output(&mut self, step: u64) -> Result<String> {
         self.fluid_out.record(&*self.sys.fluid, self.d, step)?;
-        let mean_d = write_capsule_rows(&self.sys, self.d, step, &mut self.caps_csv)?;
+        let shapes = self.sys.capsules.shapes();
+        let stresslets: Vec<Stresslets> = shapes
+            .iter()
+            .enumerate()
+            .map(|(c, sh)| self.sys.stresslets(c, sh.centroid))
+            .collect();
+        write_capsule_rows(
+            &self.sys,
+            self.d,
+            step,
+            &shapes,
+            &stresslets,
+            &mut self.caps_csv,
+        )?;
+        let row = suspension::row(&self.sys, self.d, step, &shapes, &stresslets);
+        self.susp_csv.row(&row)?;
+        let (mean_d, mu_r) = (row[2], row[10]);
         check_capsules(&self.sys, step)?;
-        Ok(format!("<D> {mean_d:.4}"))
+        Ok(format!("<D> {mean_d:.4} mu_r {mu_r:.4}"))
     }
     fn snapshot(&mut self, step: u64) -> Result<()> {
         let name = format!("membranes_{step:09}.vtp");
@@ -395,7 +423,8 @@ impl driver::Stepper for CapsuleRun<'_> {
     }
     fn sync_outputs(&mut self) -> Result<()> {
         self.fluid_out.sync()?;
-        self.caps_csv.sync().context("syncing capsules.csv")
+        self.caps_csv.sync().context("syncing capsules.csv")?;
+        self.susp_csv.sync().context("syncing suspension.csv")
     }
     fn checkpoint(&self, step: u64) -> Checkpoint {
         let mut ck = fluid_checkpoint(
@@ -550,6 +579,10 @@ fn write_summary(l: &Loaded, d: &Derived, dir: &Path, n: usize, v0: f64, wall: f
         let avg: Average = capsule_average(&steady?)?;
         out[key] = serde_json::to_value(avg)?;
     }
+    let stress = suspension::steady_summary(dir, cap.capillary)?;
+    if let (Some(o), Some(st)) = (out.as_object_mut(), stress.as_object()) {
+        o.extend(st.clone());
+    }
     std::fs::write(
         dir.join("summary.json"),
         serde_json::to_string_pretty(&out)?,
@@ -628,6 +661,7 @@ pub fn fit_run(dir: &Path, quiet: bool) -> Result<serde_json::Value> {
         "residual_rms": avg.residual_rms, "converged": avg.converged,
         "per_capsule": {
             "D_bar": pick(|f| f.d_bar)?, "t_L": pick(|f| f.t_l)?, "omega": pick(|f| f.omega)?,
+            "N": per.len(), "converged": per.iter().filter(|f| f.converged).count(),
         },
     });
     let summary_path = dir.join("summary.json");

@@ -51,7 +51,7 @@ pub struct Coupled {
 
 impl Coupled {
     pub fn new(
-        fluid: Box<dyn FluidSolver>,
+        mut fluid: Box<dyn FluidSolver>,
         capsules: Capsules,
         kernel: KernelKind,
         periodic_z: bool,
@@ -72,6 +72,7 @@ impl Coupled {
             owner[capsules.node_range(c)].fill(c as u32);
         }
         let contact = ContactParams::paper(capsules.params().k_s);
+        fluid.keep_step_velocity(true);
         Self {
             fluid,
             capsules,
@@ -145,12 +146,10 @@ impl Coupled {
         let t2 = Instant::now();
         self.fluid.step();
         let t3 = Instant::now();
-        let fluid = &*self.fluid;
-        ibm::interpolate(
+        self.fluid.interpolate(
             &self.grid,
             self.kernel,
             self.capsules.positions(),
-            &|cell| fluid.velocity(cell),
             &mut self.velocities,
         );
         for (x, u) in self
@@ -172,34 +171,67 @@ impl Coupled {
         Ok(())
     }
 
-    /// Stresslets of capsule c, S = −Σ_i (x_i − x_c) ⊗ φ_i symmetrised (DESIGN.md §5), for the
-    /// elastic and the viscous forces of the last force pass, as [xx, yy, zz, xy, xz, yz].
-    pub fn stresslets(&self, c: usize, centroid: [f64; 3]) -> ([f64; 6], [f64; 6]) {
+    /// Stresslets of capsule c about `centroid`, S = −Σ_i (x_i − x_c) ⊗ φ_i symmetrised
+    /// (DESIGN.md §5; Batchelor 1970), separately for the elastic (membrane law and volume
+    /// penalty), viscous (Maxwell branch) and contact forces of the last force pass.
+    pub fn stresslets(&self, c: usize, centroid: [f64; 3]) -> Stresslets {
         let r = self.capsules.node_range(c);
         let x = &self.capsules.positions()[r.clone()];
-        let st = |f: &[[f64; 3]]| {
-            let mut s = [[0.0; 3]; 3];
-            for (p, phi) in x.iter().zip(f) {
-                let d = [p[0] - centroid[0], p[1] - centroid[1], p[2] - centroid[2]];
-                for a in 0..3 {
-                    for b in 0..3 {
-                        s[a][b] -= d[a] * phi[b];
-                    }
-                }
-            }
-            let sym = |a: usize, b: usize| 0.5 * (s[a][b] + s[b][a]);
-            [
-                sym(0, 0),
-                sym(1, 1),
-                sym(2, 2),
-                sym(0, 1),
-                sym(0, 2),
-                sym(1, 2),
-            ]
-        };
-        (
-            st(&self.capsules.elastic_forces()[r.clone()]),
-            st(&self.capsules.viscous_forces()[r]),
-        )
+        let st = |f: &[[f64; 3]]| stresslet(x, f, centroid);
+        Stresslets {
+            elastic: st(&self.capsules.elastic_forces()[r.clone()]),
+            viscous: st(&self.capsules.viscous_forces()[r.clone()]),
+            contact: st(&self.contact_forces[r]),
+        }
     }
+
+    /// Owner capsule of every node.
+    pub fn owners(&self) -> &[u32] {
+        &self.owner
+    }
+
+    /// The box of the contact search (periodicity, walls).
+    pub fn contact_box(&self) -> &ContactBox {
+        &self.contact_box
+    }
+}
+
+/// A symmetric tensor as [xx, yy, zz, xy, xz, yz].
+pub type Sym6 = [f64; 6];
+
+/// The parts of one capsule's stresslet.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Stresslets {
+    pub elastic: Sym6,
+    pub viscous: Sym6,
+    pub contact: Sym6,
+}
+
+impl Stresslets {
+    /// elastic + viscous + contact.
+    pub fn total(&self) -> Sym6 {
+        std::array::from_fn(|k| self.elastic[k] + self.viscous[k] + self.contact[k])
+    }
+}
+
+/// −Σ_i (x_i − x_c) ⊗ f_i, symmetrised, as [xx, yy, zz, xy, xz, yz].
+pub fn stresslet(x: &[[f64; 3]], f: &[[f64; 3]], centroid: [f64; 3]) -> Sym6 {
+    let mut s = [[0.0; 3]; 3];
+    for (p, phi) in x.iter().zip(f) {
+        let d = [p[0] - centroid[0], p[1] - centroid[1], p[2] - centroid[2]];
+        for a in 0..3 {
+            for b in 0..3 {
+                s[a][b] -= d[a] * phi[b];
+            }
+        }
+    }
+    let sym = |a: usize, b: usize| 0.5 * (s[a][b] + s[b][a]);
+    [
+        sym(0, 0),
+        sym(1, 1),
+        sym(2, 2),
+        sym(0, 1),
+        sym(0, 2),
+        sym(1, 2),
+    ]
 }

@@ -1,7 +1,8 @@
 //! The fluid behind a trait object, so the storage precision is a run-time choice.
 
-use crate::config::Precision;
+use crate::config::{KernelKind, Precision};
 use crate::fluid::{Fluid, ForceField, Storage, ZBoundary};
+use crate::ibm::{self, Grid};
 
 /// What the run loop and the immersed boundary need from the fluid.
 pub trait FluidSolver: Send + Sync {
@@ -26,6 +27,11 @@ pub trait FluidSolver: Send + Sync {
     fn export_populations(&self) -> Vec<u8>;
     /// Restores them and the step counter ([`Fluid::set_raw_populations`]).
     fn import_populations(&mut self, bytes: &[u8], steps: u64) -> Result<(), String>;
+    /// [`Fluid::keep_step_velocity`].
+    fn keep_step_velocity(&mut self, on: bool);
+    /// The velocity of the last step interpolated to `positions` ([`ibm::interpolate`] over
+    /// [`Fluid::step_velocity`]).
+    fn interpolate(&self, grid: &Grid, k: KernelKind, positions: &[[f64; 3]], out: &mut [[f64; 3]]);
 }
 
 impl<S: Storage> FluidSolver for Fluid<S> {
@@ -82,6 +88,18 @@ impl<S: Storage> FluidSolver for Fluid<S> {
     }
     fn import_populations(&mut self, bytes: &[u8], steps: u64) -> Result<(), String> {
         Fluid::set_raw_populations(self, bytes, steps)
+    }
+    fn keep_step_velocity(&mut self, on: bool) {
+        Fluid::keep_step_velocity(self, on)
+    }
+    fn interpolate(
+        &self,
+        grid: &Grid,
+        k: KernelKind,
+        positions: &[[f64; 3]],
+        out: &mut [[f64; 3]],
+    ) {
+        ibm::interpolate(grid, k, positions, |c| self.step_velocity(c), out)
     }
 }
 

@@ -4,6 +4,7 @@ pub mod capsule_run;
 pub mod coupled;
 pub mod driver;
 pub mod fluid_solver;
+pub mod suspension;
 
 use crate::config::{BoundaryZ, Initial, Loaded, Precision};
 use crate::fluid::ZBoundary;

@@ -1,0 +1,316 @@
+//! Suspensions end to end (issue 5): placement from `[suspension]`, the particle stress and
+//! the two relative viscosities against each other and against Einstein, thread independence,
+//! and a dense suspension kept apart by the contact forces.
+
+use capsflow::config;
+use capsflow::sim::capsule_run;
+use capsflow::units::Derived;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("capsflow-susp-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A small dense box: 36³ between walls, R = 4 capsules (720 faces), Re = 0.1
+/// (t* = 192 steps at Ca = 0.2).
+const DENSE: &str = r#"
+[domain]
+size = [36, 36, 36]
+tau = 1.0
+[flow]
+reynolds = 0.1
+[capsule]
+radius = 4.0
+mesh = 6
+capillary = 0.2
+[suspension]
+volume_fraction = 0.25
+packing = "fcc"
+seed = 3
+[run]
+duration = 1.0
+output_every = 0.1
+"#;
+
+fn run(dir: &Path, name: &str, text: &str, extra: &[&str]) -> PathBuf {
+    let cfg = dir.join(format!("{name}.toml"));
+    std::fs::write(&cfg, text).unwrap();
+    let out = dir.join(name);
+    let o = Command::new(env!("CARGO_BIN_EXE_capsflow"))
+        .arg("run")
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&out)
+        .arg("--quiet")
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "run failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    out
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+/// Columns of a CSV by name.
+fn csv(path: &Path) -> std::collections::HashMap<String, Vec<f64>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();
+    let mut cols = vec![Vec::new(); header.len()];
+    for l in lines {
+        for (c, v) in cols.iter_mut().zip(l.split(',')) {
+            c.push(v.parse::<f64>().unwrap());
+        }
+    }
+    header.into_iter().zip(cols).collect()
+}
+
+fn centres(text: &str, sets: &[&str]) -> Result<Vec<[f64; 3]>, String> {
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    let l = config::parse(text, "t.toml", &sets).map_err(|e| e.0)?;
+    let d = Derived::from_config(&l.config);
+    let sys = capsule_run::build(&l, &d, Path::new(".")).map_err(|e| format!("{e:#}"))?;
+    Ok(sys.capsules.shapes().iter().map(|s| s.centroid).collect())
+}
+
+#[test]
+fn placement_reaches_phi_keeps_the_gap_and_repeats_with_the_seed() {
+    for packing in ["random", "fcc"] {
+        let text = DENSE.replace("\"fcc\"", &format!("\"{packing}\""));
+        let phi = if packing == "fcc" { 0.25 } else { 0.15 };
+        let text = text.replace(
+            "volume_fraction = 0.25",
+            &format!("volume_fraction = {phi}"),
+        );
+        let c = centres(&text, &[]).unwrap();
+        // φ within one capsule (the mesh volume, slightly below 4/3 π R³, counts).
+        let v = 36.0f64.powi(3);
+        let one = 4.0 / 3.0 * std::f64::consts::PI * 64.0 / v;
+        let reached = c.len() as f64 * one;
+        assert!(
+            (reached - phi).abs() <= one * 1.05,
+            "{packing}: {} capsules, φ = {reached:.3} for {phi}",
+            c.len()
+        );
+        // Surfaces ≥ 1 apart (minimum image in x and y); membranes clear of the walls.
+        for a in 0..c.len() {
+            assert!(c[a][2] - 4.0 > 1.5 && 35.0 - c[a][2] - 4.0 > 1.5);
+            for b in 0..a {
+                let mut d2 = 0.0;
+                for (k, (p, q)) in c[a].iter().zip(&c[b]).enumerate() {
+                    let mut d = p - q;
+                    if k < 2 {
+                        d -= 36.0 * (d / 36.0).round();
+                    }
+                    d2 += d * d;
+                }
+                assert!(
+                    d2.sqrt() >= 9.0 - 1e-9,
+                    "{packing}: capsules {a}, {b} {}",
+                    d2.sqrt()
+                );
+            }
+        }
+        assert_eq!(c, centres(&text, &[]).unwrap(), "same seed, same layout");
+        assert_ne!(c, centres(&text, &["suspension.seed=4"]).unwrap());
+    }
+    let e = centres(DENSE, &["suspension.volume_fraction=0.6"]).unwrap_err();
+    assert!(
+        e.contains("suspension.volume_fraction") && e.contains("φ ≤"),
+        "{e}"
+    );
+    let e = centres(DENSE, &["suspension.count=0"]).unwrap_err();
+    assert!(e.contains("suspension.count"), "{e}");
+    let e = centres(&DENSE.replace("seed = 3", "seed = 3\ncount = 4"), &[]).unwrap_err();
+    assert!(e.contains("not both"), "{e}");
+    let e = centres(DENSE, &["capsule.centres=[[18.0, 18.0, 18.0]]"]).unwrap_err();
+    assert!(
+        e.contains("capsule.centres") && e.contains("[suspension]"),
+        "{e}"
+    );
+}
+
+/// One stiff capsule (Ca = 0.002, D ≈ 0.014) in a 32³ box: the particle stress from the
+/// stresslet and the excess wall shear stress are the same quantity (the IB capsule's inside is
+/// fluid of the same viscosity), so they agree within their statistical errors; and the
+/// intrinsic viscosity is Einstein's 5/2 — for the capsule's hydrodynamic radius R + ½ Δx of
+/// the two-point kernel (measured: (μ_r − 1)/φ = 3.45 at R = 5, 32³; 3.39 at R = 5, 48³;
+/// 2.99 at R = 8, 52³, i.e. R_h − R = 0.53, 0.53, 0.49 Δx).
+#[test]
+fn stresslet_viscosity_equals_wall_viscosity_and_einstein() {
+    let dir = tmpdir("einstein");
+    let text = r#"
+[domain]
+size = [32, 32, 32]
+tau = 1.0
+[flow]
+reynolds = 0.005
+[capsule]
+radius = 5.0
+mesh = 8
+capillary = 0.002
+[run]
+duration = 133.0
+output_every = 1.0
+"#;
+    let out = run(&dir, "stiff", text, &[]);
+    let s = summary(&out);
+    let f = |k: &str| s[k].as_f64().unwrap();
+    let phi = s["inputs"]["phi"].as_f64().unwrap();
+    let (mu, mu_err, wall, wall_err) =
+        (f("mu_r"), f("mu_r_err"), f("mu_r_wall"), f("mu_r_wall_err"));
+    eprintln!(
+        "stiff capsule: phi {phi:.4}, mu_r {mu:.5} ± {mu_err:.1e} (stresslet), {wall:.5} ± {wall_err:.1e} (walls), D {}",
+        s["D"]["mean"]
+    );
+    let sigma = (mu_err * mu_err + wall_err * wall_err).sqrt();
+    assert!(
+        (mu - wall).abs() <= 3.0 * sigma + 1e-4,
+        "stresslet {mu} vs wall {wall} (σ {sigma:e})"
+    );
+    // Einstein with the hydrodynamic volume fraction φ_h = φ ((R + ½)/R)³; the remaining
+    // +4 % are the walls (6.4 R apart) and the periodic images.
+    let phi_h = phi * (5.5f64 / 5.0).powi(3);
+    let ratio = (mu - 1.0) / (2.5 * phi_h);
+    eprintln!(
+        "(mu_r - 1)/(2.5 phi_h) = {ratio:.4}; with the nominal phi {:.4}",
+        (mu - 1.0) / (2.5 * phi)
+    );
+    assert!((ratio - 1.0).abs() < 0.1, "Einstein: {ratio}");
+    assert!(s["D"]["mean"].as_f64().unwrap() < 0.02, "nearly rigid");
+}
+
+/// An elongated capsule pulls on the fluid along its long axis: Σ^p_xz > 0, and the first
+/// normal stress difference is positive (Ca = 0.2, quick setup).
+#[test]
+fn elongated_capsules_give_positive_particle_stress() {
+    let dir = tmpdir("elongated");
+    let text = DENSE.replace(
+        "[suspension]\nvolume_fraction = 0.25\npacking = \"fcc\"\nseed = 3\n",
+        "",
+    );
+    let out = run(&dir, "one", &text, &["--set", "run.duration=2.0"]);
+    let c = csv(&out.join("suspension.csv"));
+    let last = c["sxz_particle"].len() - 1;
+    assert!(c["mean_D"][last] > 0.1, "D = {}", c["mean_D"][last]);
+    assert!(c["sxz_particle"][last] > 0.0 && c["n1_particle"][last] > 0.0);
+    assert!(c["sxz_elastic"][last] > 0.0);
+    assert_eq!(
+        c["sxz_contact"][last], 0.0,
+        "a single capsule has no partner"
+    );
+}
+
+/// A φ = 0.25 fcc suspension of soft viscous capsules (Ca = 1, Bq = 10) sheared by 2 strain
+/// units, so that layers slide past each other and membranes meet: identical outputs with 1
+/// and 2 threads; the contact forces keep every pair of membranes apart, volumes hold, and
+/// the particle stress (with a viscous part) and both relative viscosities are written.
+#[test]
+fn dense_suspension_is_thread_independent_and_stays_apart() {
+    let dir = tmpdir("dense");
+    let sets = [
+        "--set",
+        "capsule.capillary=1.0",
+        "--set",
+        "capsule.boussinesq=10",
+        "--set",
+        "run.duration=2.0",
+    ];
+    let a = run(
+        &dir,
+        "t1",
+        DENSE,
+        &[&sets[..], &["--threads", "1"]].concat(),
+    );
+    let b = run(
+        &dir,
+        "t2",
+        DENSE,
+        &[&sets[..], &["--threads", "2"]].concat(),
+    );
+    for f in ["capsules.csv", "suspension.csv", "fluid.csv"] {
+        assert_eq!(
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+            "{f} differs between 1 and 2 threads"
+        );
+    }
+    let c = csv(&a.join("suspension.csv"));
+    let n = c["time"].len();
+    let min_gap = c["min_gap"].iter().copied().fold(f64::INFINITY, f64::min);
+    let vol = c["max_volume_error"].iter().copied().fold(0.0, f64::max);
+    eprintln!(
+        "dense φ = 0.25: min gap {min_gap:.3}, max volume error {vol:.2e}, mu_r {:.3} (stresslet) {:.3} (walls), contact pairs {}",
+        c["mu_r_stresslet"][n - 1],
+        c["mu_r_wall"][n - 1],
+        c["contact_pairs"].iter().copied().fold(0.0, f64::max)
+    );
+    assert!(min_gap > 0.2, "membranes came within {min_gap}");
+    assert!(
+        min_gap < 1.0,
+        "no two membranes approached: the test does not test contact"
+    );
+    assert!(c["contact_pairs"].iter().any(|&p| p > 0.0));
+    assert!(vol < 5e-3, "volume error {vol}");
+    assert!(c["mu_r_stresslet"][n - 1] > 1.2, "μ_r at φ = 0.25");
+    assert!(
+        c["sxz_viscous"][n - 1] > 0.0,
+        "Bq = 10 has a viscous stress"
+    );
+    let s = summary(&a);
+    for k in ["mu_r", "mu_r_wall", "Ca_eff", "sigma_v_over_sigma_p"] {
+        assert!(s[k].is_number(), "summary.json: {k}");
+    }
+    assert!(s["inputs"]["N"].as_u64().unwrap() > 20);
+}
+
+/// The issue's stress test, at the reduced size of `examples/dense_small.toml` (85 capsules of
+/// R = 5 at φ = 0.4 in 48³): Ca = 1, Bq = 50 for 10 t* without an overlap, NaN or a volume
+/// error above 0.5 %. About 30 000 coupled steps: tens of minutes on two cores.
+#[test]
+#[ignore]
+fn dense_viscous_suspension_survives_ten_capillary_times() {
+    let dir = tmpdir("phi04");
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/dense_small.toml"),
+    )
+    .unwrap();
+    let out = run(
+        &dir,
+        "phi04",
+        &text,
+        &[
+            "--set",
+            "capsule.capillary=1.0",
+            "--set",
+            "capsule.boussinesq=50",
+            "--set",
+            "run.duration=10",
+            "--set",
+            "run.vtk_every=0",
+            "--set",
+            "run.output_every=0.1",
+        ],
+    );
+    let c = csv(&out.join("suspension.csv"));
+    let min_gap = c["min_gap"].iter().copied().fold(f64::INFINITY, f64::min);
+    let vol = c["max_volume_error"].iter().copied().fold(0.0, f64::max);
+    let s = summary(&out);
+    eprintln!(
+        "φ = 0.4, Ca = 1, Bq = 50, 10 t*: min gap {min_gap:.3}, max volume error {vol:.2e}, mu_r {} ± {}, mu_r_wall {} ± {}, <D> {}, Σv/Σp {}",
+        s["mu_r"], s["mu_r_err"], s["mu_r_wall"], s["mu_r_wall_err"], s["D"]["mean"], s["sigma_v_over_sigma_p"]
+    );
+    assert!(c.values().all(|col| col.iter().all(|v| !v.is_nan())));
+    assert!(min_gap > 0.1, "membranes came within {min_gap}");
+    assert!(vol < 5e-3, "volume error {vol}");
+}
