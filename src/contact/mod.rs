@@ -620,4 +620,57 @@ mod tests {
             "one capsule has no gap"
         );
     }
+
+    /// Compact "capsules" (nodes on spheres of radius 2.5 about random centres, some across the
+    /// periodic boundary, overlapping at random) so that the broad phase really discards nodes
+    /// (here 1067 of 1800 are kept): the forces still equal the brute-force sums.
+    #[test]
+    fn broad_phase_keeps_every_interacting_node() {
+        let p = ContactParams {
+            range: 1.0,
+            strength: 0.01,
+        };
+        let bx = ContactBox {
+            length: [16.0, 15.0, 12.0],
+            periodic: [true, true, false],
+            walls: Some((-0.5, 11.5)),
+        };
+        let mut r = Rng(11);
+        let (mut pos, mut owner) = (Vec::new(), Vec::new());
+        for c in 0..12u32 {
+            let centre = [
+                r.next() * 16.0 - 1.0,
+                r.next() * 15.0 + 0.5,
+                2.5 + r.next() * 6.5,
+            ];
+            for _ in 0..150 {
+                let (u, v) = (r.next() * 2.0 - 1.0, r.next() * std::f64::consts::TAU);
+                let s = (1.0 - u * u).sqrt();
+                pos.push([
+                    centre[0] + 2.5 * s * v.cos(),
+                    centre[1] + 2.5 * s * v.sin(),
+                    centre[2] + 2.5 * u,
+                ]);
+                owner.push(c);
+            }
+        }
+        let mut f = vec![[0.0; 3]; pos.len()];
+        let stats = contact_forces(&pos, &owner, &bx, &p, &mut f);
+        let b = brute(&pos, &owner, &bx, &p);
+        assert!(stats.pairs > 20, "too few pairs to test: {}", stats.pairs);
+        for (i, (a, e)) in f.iter().zip(&b).enumerate() {
+            for k in 0..3 {
+                assert!(
+                    (a[k] - e[k]).abs() <= 1e-12 * (1.0 + e[k].abs()),
+                    "node {i}"
+                );
+            }
+        }
+        let kept = candidates(&pos, &owner, &bx, p.range).len();
+        assert!(
+            kept < 2 * pos.len() / 3,
+            "broad phase kept {kept} of {}",
+            pos.len()
+        );
+    }
 }
