@@ -4,13 +4,12 @@
 //! the others and [`ForceField::clear`] zeroes only what was written, so a few capsules in a big
 //! box cost little (OpenLB clears its whole field every step).
 
-/// Force density per cell, structure of arrays, with a per-row activity mask.
+/// Force density per cell, the three components of a cell together (spreading a stencil row
+/// touches one cache line, not three), with a per-row activity mask.
 #[derive(Clone, Debug)]
 pub struct ForceField {
     pub(crate) nx: usize,
-    pub(crate) fx: Vec<f64>,
-    pub(crate) fy: Vec<f64>,
-    pub(crate) fz: Vec<f64>,
+    pub(crate) f: Vec<[f64; 3]>,
     pub(crate) active: Vec<bool>,
     /// Rows written since the last clear, and the same as a list in first-touch order.
     dirty: Vec<bool>,
@@ -23,9 +22,7 @@ impl ForceField {
         let n = nx * ny * nz;
         Self {
             nx,
-            fx: vec![0.0; n],
-            fy: vec![0.0; n],
-            fz: vec![0.0; n],
+            f: vec![[0.0; 3]; n],
             active: vec![false; ny * nz],
             dirty: vec![false; ny * nz],
             touched: Vec::new(),
@@ -42,15 +39,16 @@ impl ForceField {
             self.active[row] = true;
             self.touched.push(row);
         }
-        self.fx[idx] += f[0];
-        self.fy[idx] += f[1];
-        self.fz[idx] += f[2];
+        let c = &mut self.f[idx];
+        c[0] += f[0];
+        c[1] += f[1];
+        c[2] += f[2];
     }
 
     /// Force density at a cell.
     #[inline]
     pub fn get(&self, idx: usize) -> [f64; 3] {
-        [self.fx[idx], self.fy[idx], self.fz[idx]]
+        self.f[idx]
     }
 
     /// Is any force present in row `row` (= y + ny z)?
@@ -71,9 +69,7 @@ impl ForceField {
         self.uniform = g;
         self.clear();
         if let Some(g) = g {
-            self.fx.fill(g[0]);
-            self.fy.fill(g[1]);
-            self.fz.fill(g[2]);
+            self.f.fill(g);
             self.active.fill(true);
             self.touched.clear();
         }
@@ -83,10 +79,7 @@ impl ForceField {
     pub fn clear(&mut self) {
         let g = self.uniform.unwrap_or([0.0; 3]);
         for &row in &self.touched {
-            let r = row * self.nx..(row + 1) * self.nx;
-            self.fx[r.clone()].fill(g[0]);
-            self.fy[r.clone()].fill(g[1]);
-            self.fz[r].fill(g[2]);
+            self.f[row * self.nx..(row + 1) * self.nx].fill(g);
             self.dirty[row] = false;
             self.active[row] = self.uniform.is_some();
         }
@@ -102,20 +95,16 @@ impl ForceField {
         let nx = self.nx;
         let rows = rows.max(1);
         let touched: Vec<Vec<usize>> = self
-            .fx
+            .f
             .par_chunks_mut(rows * nx)
-            .zip(self.fy.par_chunks_mut(rows * nx))
-            .zip(self.fz.par_chunks_mut(rows * nx))
             .zip(self.active.par_chunks_mut(rows))
             .zip(self.dirty.par_chunks_mut(rows))
             .enumerate()
-            .map(|(k, ((((fx, fy), fz), active), dirty))| {
+            .map(|(k, ((f_, active), dirty))| {
                 let mut slab = ForceSlab {
                     nx,
                     row0: k * rows,
-                    fx,
-                    fy,
-                    fz,
+                    f: f_,
                     active,
                     dirty,
                     touched: Vec::new(),
@@ -134,10 +123,12 @@ impl ForceField {
         let mut t = [0.0; 3];
         for (row, &on) in self.active.iter().enumerate() {
             if on {
-                let r = row * self.nx..(row + 1) * self.nx;
-                t[0] += self.fx[r.clone()].iter().sum::<f64>();
-                t[1] += self.fy[r.clone()].iter().sum::<f64>();
-                t[2] += self.fz[r].iter().sum::<f64>();
+                for a in 0..3 {
+                    t[a] += self.f[row * self.nx..(row + 1) * self.nx]
+                        .iter()
+                        .map(|c| c[a])
+                        .sum::<f64>();
+                }
             }
         }
         t
@@ -148,9 +139,7 @@ impl ForceField {
 pub struct ForceSlab<'a> {
     nx: usize,
     row0: usize,
-    fx: &'a mut [f64],
-    fy: &'a mut [f64],
-    fz: &'a mut [f64],
+    f: &'a mut [[f64; 3]],
     active: &'a mut [bool],
     dirty: &'a mut [bool],
     touched: Vec<usize>,
@@ -171,10 +160,10 @@ impl ForceSlab<'_> {
             self.active[r] = true;
             self.touched.push(row);
         }
-        let i = r * self.nx + x;
-        self.fx[i] += f[0];
-        self.fy[i] += f[1];
-        self.fz[i] += f[2];
+        let c = &mut self.f[r * self.nx + x];
+        c[0] += f[0];
+        c[1] += f[1];
+        c[2] += f[2];
     }
 }
 

@@ -334,11 +334,7 @@ impl<S: Storage> Fluid<S> {
             f.add(i * self.stride + pitch * (ys + ny * zs))
         });
         let out: [*mut S; Q] = std::array::from_fn(|i| dst.0.add(i * self.stride + base));
-        let force = [
-            self.force.fx.as_ptr().add(fbase),
-            self.force.fy.as_ptr().add(fbase),
-            self.force.fz.as_ptr().add(fbase),
-        ];
+        let force = self.force.f.as_ptr().add(fbase);
         let omega = self.omega;
         let blocks = pitch / l_;
         // Streaming stores need aligned whole cache lines: every array starts 64-byte aligned,
@@ -365,7 +361,7 @@ impl<S: Storage> Fluid<S> {
                 let mut fv = [V::<S>::splat(0.0); 3];
                 for a in 0..3 {
                     fv[a] = V::<S>::gather_f64(|l| {
-                        *force[a].add(if edge { (x0 + l).min(nx - 1) } else { x0 + l })
+                        (*force.add(if edge { (x0 + l).min(nx - 1) } else { x0 + l }))[a]
                     });
                 }
                 let u = lattice::collide_bgk_guo(&mut fl, fv, omega);
@@ -449,21 +445,11 @@ impl<S: Storage> Fluid<S> {
         }
         if self.force.rows_active(y0 + ny * z, y1 + ny * z) {
             let r = fbase..fbase + len;
-            let force = [
-                &self.force.fx[r.clone()],
-                &self.force.fy[r.clone()],
-                &self.force.fz[r],
-            ];
+            let force = &self.force.f[r];
             let vel = vel.map(|v| std::slice::from_raw_parts_mut(v.0.add(fbase), len));
             collide_cells::<true>(&mut scratch[..Q * len], len, force, self.omega, vel);
         } else {
-            collide_cells::<false>(
-                &mut scratch[..Q * len],
-                len,
-                [&[], &[], &[]],
-                self.omega,
-                None,
-            );
+            collide_cells::<false>(&mut scratch[..Q * len], len, &[], self.omega, None);
         }
         for i in 0..Q {
             for y in y0..y1 {
@@ -664,7 +650,7 @@ fn copy_row<S: Storage>(out: &mut [f64], src: &[S]) {
 fn collide_cells<const FORCED: bool>(
     scratch: &mut [f64],
     nx: usize,
-    force: [&[f64]; 3],
+    force: &[[f64; 3]],
     omega: f64,
     mut vel: Option<&mut [[f64; 3]]>,
 ) {
@@ -679,7 +665,7 @@ fn collide_cells<const FORCED: bool>(
         if FORCED {
             let mut fv = [Lanes([0.0; LANES]); 3];
             for a in 0..3 {
-                fv[a].0.copy_from_slice(&force[a][x0..][..LANES]);
+                fv[a].0 = std::array::from_fn(|l| force[x0 + l][a]);
             }
             let u = lattice::collide_bgk_guo(&mut f, fv, omega);
             if let Some(v) = vel.as_mut() {
@@ -700,8 +686,7 @@ fn collide_cells<const FORCED: bool>(
             f[i] = scratch[i * nx + x];
         }
         if FORCED {
-            let u =
-                lattice::collide_bgk_guo(&mut f, [force[0][x], force[1][x], force[2][x]], omega);
+            let u = lattice::collide_bgk_guo(&mut f, force[x], omega);
             if let Some(v) = vel.as_mut() {
                 v[x] = u;
             }
