@@ -208,6 +208,9 @@ pub struct Config {
     pub capsule: Option<Capsule>,
     #[serde(default)]
     pub ibm: Ibm,
+    /// `[stability]`: limits of the instability checks ([`crate::sim::stability::Limits`]).
+    #[serde(default)]
+    pub stability: crate::sim::stability::Limits,
 }
 
 /// Where each key was given, for messages: a line of the file or a `--set`.
@@ -520,6 +523,9 @@ fn validate(l: &Loaded) -> Result<(), ConfigError> {
                 "capsules need a shear flow: set flow.reynolds or flow.shear_rate > 0".into(),
             );
         }
+    }
+    if let Err((key, msg)) = c.stability.check() {
+        return err(&format!("stability.{key}"), msg);
     }
     let d = crate::units::Derived::from_config(c);
     if d.wall_mach >= 0.1 && !c.flow.allow_high_mach {

@@ -10,6 +10,7 @@ use crate::io::vtk::{self, Array};
 use crate::membrane::{mesh_io, Capsules, LawKind, MembraneParams, Mesh};
 use crate::sim::coupled::Coupled;
 use crate::sim::driver::{self, Outcome, RunOptions};
+use crate::sim::stability::{self, When};
 use crate::sim::{build_fluid, config_text, fluid_checkpoint, write_resolved, FluidOutput};
 use crate::units::Derived;
 use anyhow::{bail, Context, Result};
@@ -326,6 +327,7 @@ pub fn run_capsules_from(
     let mut run = CapsuleRun {
         sys,
         d: &d,
+        limits: &l.config.stability,
         fluid_out,
         caps_csv,
         membrane_series,
@@ -359,6 +361,7 @@ pub fn run_capsules_from(
 struct CapsuleRun<'a> {
     sys: Coupled,
     d: &'a Derived,
+    limits: &'a stability::Limits,
     fluid_out: FluidOutput,
     caps_csv: CsvWriter,
     membrane_series: vtk::Series,
@@ -375,15 +378,17 @@ impl driver::Stepper for CapsuleRun<'_> {
         Ok(())
     }
     fn step(&mut self, step: u64) -> Result<()> {
-        if let Err(e) = self.sys.step() {
-            bail!("unstable at step {step}: {e}");
-        }
-        Ok(())
+        Ok(stability::coupled_step(
+            &mut self.sys,
+            When::of(self.d, step),
+        )?)
     }
     fn output(&mut self, step: u64) -> Result<String> {
-        self.fluid_out.record(&*self.sys.fluid, self.d, step)?;
+        let scan = self.fluid_out.record(&*self.sys.fluid, self.d, step)?;
         let mean_d = write_capsule_rows(&self.sys, self.d, step, &mut self.caps_csv)?;
-        check_capsules(&self.sys, step)?;
+        let at = When::of(self.d, step);
+        self.fluid_out.check(&scan, self.limits, at)?;
+        stability::check_capsules(&self.sys, self.limits, at)?;
         Ok(format!("<D> {mean_d:.4}"))
     }
     fn snapshot(&mut self, step: u64) -> Result<()> {
@@ -392,6 +397,12 @@ impl driver::Stepper for CapsuleRun<'_> {
         self.membrane_series
             .push(self.d.time_of(step), &format!("vtk/{name}"))?;
         self.fluid_out.snapshot(&*self.sys.fluid, self.d, step)
+    }
+    fn diagnostic(&mut self, dir: &Path) -> Result<Vec<std::path::PathBuf>> {
+        let (fluid, membranes) = (dir.join("fluid.vti"), dir.join("membranes.vtp"));
+        crate::sim::write_fluid_vti(&*self.sys.fluid, &fluid)?;
+        write_membrane_vtp(&self.sys, &membranes)?;
+        Ok(vec![fluid, membranes])
     }
     fn sync_outputs(&mut self) -> Result<()> {
         self.fluid_out.sync()?;
@@ -436,25 +447,6 @@ fn warn_maxwell(d: &Derived) {
             );
         }
     }
-}
-
-/// Stops the run when a capsule has lost its volume or blown up.
-fn check_capsules(sys: &Coupled, step: u64) -> Result<()> {
-    for (c, st) in sys.capsules.stats().iter().enumerate() {
-        let v0 = sys
-            .capsules
-            .template(sys.capsules.template_of(c))
-            .reference
-            .volume0;
-        let err = st.volume / v0 - 1.0;
-        if !err.is_finite() || err.abs() > 0.05 {
-            bail!(
-                "unstable at step {step}: capsule {c} volume error {err:.3e} (limit 5 %); usually the membrane forces are \
-                 too stiff for the time step (Ca too small, E_M or k_V too large) or the capsule was torn by the flow"
-            );
-        }
-    }
-    Ok(())
 }
 
 /// Rows of a `capsules.csv` by capsule: (time, column values).

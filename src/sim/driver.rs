@@ -1,8 +1,9 @@
 //! The time loop shared by fluid-only and capsule runs: output, snapshot and checkpoint
-//! cadences, starting fresh or from a checkpoint, and stopping cleanly on SIGINT/SIGTERM
-//! (issue 7).
+//! cadences, starting fresh or from a checkpoint, stopping cleanly on SIGINT/SIGTERM, and
+//! stopping with a diagnostic snapshot when the run goes unstable (issue 7).
 
 use crate::io::checkpoint::{self, Checkpoint};
+use crate::sim::stability::Instability;
 use crate::units::Derived;
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
@@ -19,6 +20,9 @@ pub trait Stepper {
     fn output(&mut self, step: u64) -> Result<String>;
     /// Writes the VTK snapshots of `step`.
     fn snapshot(&mut self, step: u64) -> Result<()>;
+    /// Writes the current (failing) state into `dir` (existing): the fluid `.vti` and, with
+    /// capsules, the membranes `.vtp`; returns the files written.
+    fn diagnostic(&mut self, dir: &Path) -> Result<Vec<PathBuf>>;
     /// Forces the rows written so far to disk.
     fn sync_outputs(&mut self) -> Result<()>;
     /// The state after `step`.
@@ -47,6 +51,11 @@ pub enum Outcome {
         signal: Option<i32>,
         checkpoint: PathBuf,
     },
+}
+
+/// The folder of a run's diagnostic snapshot (written when it goes unstable).
+pub fn diagnostic_dir(dir: &Path) -> PathBuf {
+    dir.join("diagnostic")
 }
 
 /// The folder of a run's checkpoints.
@@ -108,6 +117,12 @@ pub fn drive(
                     .with_context(|| format!("removing the old checkpoint {}", p.display()))?;
             }
         }
+        // Nor should the diagnostic of an earlier run that failed be taken for this one's.
+        let diag = diagnostic_dir(dir);
+        if diag.exists() {
+            std::fs::remove_dir_all(&diag)
+                .with_context(|| format!("removing the old {}", diag.display()))?;
+        }
     }
     let bar = progress_bar(d.steps, opts.quiet);
     bar.set_position(first.saturating_sub(1));
@@ -115,13 +130,14 @@ pub fn drive(
     let cells = st.cells() as f64;
     let ck_every = d.checkpoint_every_steps;
     for step in first..=d.steps {
-        if step == 0 {
-            st.initial()?;
+        let advanced = if step == 0 {
+            st.initial()
         } else {
-            st.step(step)?;
-        }
+            st.step(step)
+        };
+        advanced.map_err(|e| diagnose(st, dir, e))?;
         if super::is_output(step, d.output_every_steps, d.steps) {
-            let msg = st.output(step)?;
+            let msg = st.output(step).map_err(|e| diagnose(st, dir, e))?;
             let el = t0.elapsed().as_secs_f64().max(1e-9);
             let mlups = cells * (step + 1 - first) as f64 / el / 1e6;
             bar.set_position(step);
@@ -151,6 +167,43 @@ pub fn drive(
     }
     bar.finish_and_clear();
     Ok(Outcome::Finished)
+}
+
+/// When `e` is an [`Instability`]: forces the outputs written so far to disk and writes the
+/// diagnostic snapshot (`DIR/diagnostic/`: the stepper's files and `diagnostic.json` with the
+/// instability), then returns it with the snapshot's folder (or why it could not be
+/// written). Any other error passes through unchanged.
+fn diagnose(st: &mut dyn Stepper, dir: &Path, e: anyhow::Error) -> anyhow::Error {
+    let Some(inst) = e.downcast_ref::<Instability>() else {
+        return e;
+    };
+    let mut inst = inst.clone();
+    let mut problems = Vec::new();
+    if let Err(se) = st.sync_outputs() {
+        problems.push(format!("syncing the outputs: {se:#}"));
+    }
+    let diag = diagnostic_dir(dir);
+    let written = std::fs::create_dir_all(&diag)
+        .with_context(|| format!("creating {}", diag.display()))
+        .and_then(|()| st.diagnostic(&diag))
+        .and_then(|files| {
+            let json = serde_json::json!({
+                "instability": &inst,
+                "files": files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>(),
+                "message": inst.to_string(),
+            });
+            let path = diag.join("diagnostic.json");
+            std::fs::write(&path, serde_json::to_string_pretty(&json)?)
+                .with_context(|| format!("writing {}", path.display()))
+        });
+    match written {
+        Ok(()) => inst.snapshot = Some(diag),
+        Err(de) => problems.push(format!("{de:#}")),
+    }
+    if !problems.is_empty() {
+        inst.snapshot_error = Some(problems.join("; "));
+    }
+    inst.into()
 }
 
 fn progress_bar(steps: u64, quiet: bool) -> indicatif::ProgressBar {

@@ -10,6 +10,8 @@ pub trait FluidSolver: Send + Sync {
     fn cells(&self) -> usize;
     fn index(&self, x: usize, y: usize, z: usize) -> usize;
     fn velocity(&self, idx: usize) -> [f64; 3];
+    /// Density and physical velocity of a cell ([`Fluid::density_velocity`]).
+    fn density_velocity(&self, idx: usize) -> (f64, [f64; 3]);
     fn force_field(&mut self) -> &mut ForceField;
     fn init_couette(&mut self, shear_rate: f64);
     fn init_rest(&mut self);
@@ -43,6 +45,9 @@ impl<S: Storage> FluidSolver for Fluid<S> {
     }
     fn velocity(&self, idx: usize) -> [f64; 3] {
         Fluid::velocity(self, idx)
+    }
+    fn density_velocity(&self, idx: usize) -> (f64, [f64; 3]) {
+        Fluid::density_velocity(self, idx)
     }
     fn force_field(&mut self) -> &mut ForceField {
         &mut self.force

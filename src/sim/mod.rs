@@ -4,6 +4,7 @@ pub mod capsule_run;
 pub mod coupled;
 pub mod driver;
 pub mod fluid_solver;
+pub mod stability;
 
 use crate::config::{BoundaryZ, Initial, Loaded, Precision};
 use crate::fluid::ZBoundary;
@@ -111,16 +112,37 @@ impl FluidOutput {
         self.csv.sync().context("syncing fluid.csv")
     }
 
-    /// Writes the row of `step` and stops the run if the fluid has gone unstable; returns the
-    /// largest speed.
-    pub fn record(&mut self, fl: &dyn FluidSolver, d: &Derived, step: u64) -> Result<f64> {
-        let (vmax, cell) = fl.max_speed();
+    /// Writes the row of `step`; returns the scan of the lattice it came from, for
+    /// [`FluidOutput::check`].
+    pub fn record(
+        &mut self,
+        fl: &dyn FluidSolver,
+        d: &Derived,
+        step: u64,
+    ) -> Result<stability::FluidScan> {
+        let scan = stability::scan_fluid(fl);
         let (top, bottom) = fl.wall_shear_stress();
-        let mass = fl.mass();
-        self.csv
-            .row(&[step as f64, d.time_of(step), mass, vmax, top, bottom])?;
-        check_stable(fl, step, vmax, cell, mass, self.m0)?;
-        Ok(vmax)
+        self.csv.row(&[
+            step as f64,
+            d.time_of(step),
+            scan.mass,
+            scan.max_speed,
+            top,
+            bottom,
+        ])?;
+        Ok(scan)
+    }
+
+    /// The fluid checks of [`stability::check_fluid`] on a recorded scan (mass drift against
+    /// the run's initial mass).
+    #[allow(clippy::result_large_err)]
+    pub fn check(
+        &self,
+        scan: &stability::FluidScan,
+        limits: &stability::Limits,
+        at: stability::When,
+    ) -> Result<(), stability::Instability> {
+        stability::check_fluid(scan, self.m0, limits, at)
     }
 
     /// Writes a `.vti` snapshot and adds it to the series.
@@ -176,6 +198,7 @@ pub fn run_fluid_from(
         fl,
         out,
         d: &d,
+        limits: &l.config.stability,
         config,
     };
     driver::drive(&mut run, &d, dir, first, opts)
@@ -185,6 +208,7 @@ struct FluidRun<'a> {
     fl: Box<dyn FluidSolver>,
     out: FluidOutput,
     d: &'a Derived,
+    limits: &'a stability::Limits,
     config: String,
 }
 
@@ -197,11 +221,18 @@ impl driver::Stepper for FluidRun<'_> {
         Ok(())
     }
     fn output(&mut self, step: u64) -> Result<String> {
-        let vmax = self.out.record(&*self.fl, self.d, step)?;
-        Ok(format!("max|u| {vmax:.3e}"))
+        let scan = self.out.record(&*self.fl, self.d, step)?;
+        self.out
+            .check(&scan, self.limits, stability::When::of(self.d, step))?;
+        Ok(format!("max|u| {:.3e}", scan.max_speed))
     }
     fn snapshot(&mut self, step: u64) -> Result<()> {
         self.out.snapshot(&*self.fl, self.d, step)
+    }
+    fn diagnostic(&mut self, dir: &Path) -> Result<Vec<std::path::PathBuf>> {
+        let path = dir.join("fluid.vti");
+        write_fluid_vti(&*self.fl, &path)?;
+        Ok(vec![path])
     }
     fn sync_outputs(&mut self) -> Result<()> {
         self.out.sync()
@@ -242,39 +273,6 @@ pub fn fluid_checkpoint(
         positions: Vec::new(),
         maxwell: Vec::new(),
     }
-}
-
-/// Stops the run with a message saying where and why when the fluid has gone unstable.
-pub fn check_stable(
-    fl: &dyn FluidSolver,
-    step: u64,
-    vmax: f64,
-    cell: usize,
-    mass: f64,
-    m0: f64,
-) -> Result<()> {
-    let [nx, ny, _] = fl.size();
-    let (x, y, z) = (cell % nx, (cell / nx) % ny, cell / (nx * ny));
-    if !vmax.is_finite() || !mass.is_finite() {
-        anyhow::bail!(
-            "unstable at step {step}: NaN/Inf velocity at cell ({x}, {y}, {z}); usually the forces are too stiff for \
-             the time step (k_S or E_M too large for the chosen Ca/Bq) or the Mach number is too high"
-        );
-    }
-    if vmax * 3f64.sqrt() > 0.3 {
-        anyhow::bail!(
-            "unstable at step {step}: local Mach number {:.2} at cell ({x}, {y}, {z}) exceeds 0.3; lower the shear rate or \
-             the forcing",
-            vmax * 3f64.sqrt()
-        );
-    }
-    if ((mass - m0) / m0).abs() > 1e-6 {
-        anyhow::bail!(
-            "unstable at step {step}: total mass drifted by {:.2e} (relative)",
-            (mass - m0) / m0
-        );
-    }
-    Ok(())
 }
 
 /// Density and velocity as a `.vti`.
