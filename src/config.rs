@@ -307,8 +307,12 @@ pub fn parse(text: &str, name: &str, overrides: &[String]) -> Result<Loaded, Con
     Ok(loaded)
 }
 
+/// The field an "unknown field `x`" or "missing field `x`" message is about, so the message can
+/// name the full key (`capsule.radius`, not `capsule` or `.`).
 fn unknown_field(msg: &str) -> Option<String> {
-    let rest = msg.strip_prefix("unknown field `")?;
+    let rest = msg
+        .strip_prefix("unknown field `")
+        .or_else(|| msg.strip_prefix("missing field `"))?;
     Some(rest.split('`').next()?.to_string())
 }
 
