@@ -20,10 +20,11 @@
 //! **Why these defaults.** The LB density fluctuation of a flow is δρ/ρ ≈ Ma² (with the Mach
 //! number ∣u∣/c_s): the Mach limit 0.3, where the compressibility error of the weakly
 //! compressible scheme reaches about 10 %, corresponds to δρ ≈ 0.09, hence the band 0.1. A
-//! healthy capsule run stays orders of magnitude inside both (the membrane's pressure jump is
-//! 3 Δp = O(μγ̇/Ca) ≈ 10⁻³ in density, wall Mach numbers are capped at 0.1 by the
-//! configuration check); leaving them means the flow is no longer the nearly incompressible
-//! one being simulated, and is almost always the first sign of a blow-up. The scheme conserves
+//! healthy capsule run stays orders of magnitude inside both: `examples/quick_capsule.toml`
+//! (R = 5, Re = 0.05) keeps ∣ρ − 1∣ ≈ 1e-4 at Ca = 0.01 and 0.2 and 3e-4 at Bq = 10, with
+//! ∣u∣/c_s ≤ 0.009 (the wall); wall Mach numbers are capped at 0.1 by the configuration check.
+//! Leaving these limits means the flow is no longer the nearly incompressible one being
+//! simulated, and is almost always the first sign of a blow-up. The scheme conserves
 //! mass exactly up to round-off (≈ 10⁻¹² in f64, 10⁻⁷ over long f32 runs), so a drift of 10⁻⁶
 //! means populations went non-physical. A volume error of 5 % is far beyond the ≈ 0.1 % that
 //! the volume modulus k_V keeps in a resolved run. The contact repulsion
@@ -201,6 +202,16 @@ pub enum Location {
     Lattice,
 }
 
+/// A value for a message: plain with 6 decimals where that shows it well (a density 0.999887),
+/// otherwise in scientific notation (a drift 3.2e-7).
+fn number(v: f64) -> String {
+    if v == 0.0 || (1e-2..1e4).contains(&v.abs()) {
+        format!("{v:.6}")
+    } else {
+        format!("{v:.4e}")
+    }
+}
+
 fn xyz(p: &[f64; 3]) -> String {
     format!("({:.3}, {:.3}, {:.3})", p[0], p[1], p[2])
 }
@@ -274,8 +285,12 @@ impl fmt::Display for Instability {
         }
         write!(
             f,
-            ": {} = {:.4e} at {}; allowed: {}. Usually: {}",
-            self.quantity, self.value, self.location, self.limit, self.cause
+            ": {} = {} at {}; allowed: {}. Usually: {}",
+            self.quantity,
+            number(self.value),
+            self.location,
+            self.limit,
+            self.cause
         )?;
         if let Some(p) = &self.snapshot {
             write!(
