@@ -388,6 +388,7 @@ fn binary_fluid_run_stops_at_the_mach_limit_with_a_snapshot() {
     );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(!dir.join("out/diagnostic").exists());
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -397,7 +398,7 @@ fn binary_capsule_run_with_too_stiff_a_membrane_stops_with_its_rows_intact() {
     let dir = tmp("stiff");
     let o = run(
         "[domain]\nsize = [16, 16, 16]\n[flow]\nreynolds = 0.1\n[capsule]\nradius = 3.0\nmesh = 4\n\
-         capillary = 0.002\n[run]\nsteps = 600\noutput_every = 10\n",
+         capillary = 0.002\n[run]\nsteps = 600\noutput_every = 10\nvtk_every = 50\n",
         &dir,
     );
     let err = String::from_utf8_lossy(&o.stderr);
@@ -425,6 +426,34 @@ fn binary_capsule_run_with_too_stiff_a_membrane_stops_with_its_rows_intact() {
     );
     let fluid = csv_rows(&dir.join("out/fluid.csv"));
     assert!(fluid.len() >= rows.len());
+    // The VTK series are whole and list only snapshots that exist, none after the failure.
+    for series in ["fluid.pvd", "membranes.pvd"] {
+        let text = std::fs::read_to_string(dir.join("out").join(series)).unwrap();
+        assert!(text.trim_end().ends_with("</VTKFile>"), "{series}: {text}");
+        let files: Vec<&str> = text
+            .split("file=\"")
+            .skip(1)
+            .map(|r| r.split('"').next().unwrap())
+            .collect();
+        assert!(!files.is_empty(), "{series}");
+        for f in files {
+            assert!(
+                dir.join("out").join(f).exists(),
+                "{series} lists missing {f}"
+            );
+            let n: u64 = f
+                .trim_end_matches(|c: char| !c.is_ascii_digit())
+                .rsplit('_')
+                .next()
+                .unwrap()
+                .parse()
+                .unwrap();
+            assert!(
+                n <= step,
+                "{series} lists {f} after the failure at step {step}"
+            );
+        }
+    }
 }
 
 #[test]
