@@ -246,6 +246,9 @@ pub struct Config {
     pub suspension: Option<Suspension>,
     #[serde(default)]
     pub ibm: Ibm,
+    /// `[stability]`: limits of the instability checks ([`crate::sim::stability::Limits`]).
+    #[serde(default)]
+    pub stability: crate::sim::stability::Limits,
 }
 
 /// Where each key was given, for messages: a line of the file or a `--set`.
@@ -342,8 +345,12 @@ pub fn parse(text: &str, name: &str, overrides: &[String]) -> Result<Loaded, Con
     Ok(loaded)
 }
 
+/// The field an "unknown field `x`" or "missing field `x`" message is about, so the message can
+/// name the full key (`capsule.radius`, not `capsule` or `.`).
 fn unknown_field(msg: &str) -> Option<String> {
-    let rest = msg.strip_prefix("unknown field `")?;
+    let rest = msg
+        .strip_prefix("unknown field `")
+        .or_else(|| msg.strip_prefix("missing field `"))?;
     Some(rest.split('`').next()?.to_string())
 }
 
@@ -601,6 +608,9 @@ fn validate(l: &Loaded) -> Result<(), ConfigError> {
                 format!("must be a surface gap ≥ 0 in lattice units, got {}", s.gap),
             );
         }
+    }
+    if let Err((key, msg)) = c.stability.check() {
+        return err(&format!("stability.{key}"), msg);
     }
     let d = crate::units::Derived::from_config(c);
     if d.wall_mach >= 0.1 && !c.flow.allow_high_mach {
