@@ -1,4 +1,4 @@
-//! The `capsflow` command line: `run`, `resume`, `fit`, `bench`.
+//! The `capsflow` command line: `run`, `resume`, `fit`, `bench`, `sweep`, `plot`, `render`.
 
 use crate::sim::{Outcome, RunOptions};
 use anyhow::{Context, Result};
@@ -66,6 +66,47 @@ pub enum Command {
         /// Print the fit as one JSON object.
         #[arg(long)]
         json: bool,
+    },
+    /// Run every point of a parameter sweep (a base configuration and lists of values) in its
+    /// own folder of OUT, skipping finished points and resuming interrupted ones; then write
+    /// OUT/summary.csv.
+    Sweep {
+        /// The sweep file: `base = "config.toml"`, `[grid]` lists, `[set]` values.
+        file: PathBuf,
+        /// Output folder: one run folder per point, summary.csv.
+        #[arg(long)]
+        out: PathBuf,
+        /// Points run at once.
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
+        /// Worker threads of each point (default: the cores divided by --jobs).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Only errors on the terminal.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Draw the paper's figures (PNG and SVG) from DIR/summary.csv and the run folders of a sweep.
+    Plot {
+        /// The sweep's output folder.
+        dir: PathBuf,
+        /// Where the figures go (default DIR/figures).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Picture the membranes of a run at a snapshot: side views in the yz- and xz-planes (PNG).
+    Render {
+        /// The run's output folder (with vtk/membranes_<step>.vtp).
+        dir: PathBuf,
+        /// The snapshot's step (default: the newest).
+        #[arg(long)]
+        step: Option<u64>,
+        /// The PNG file (default DIR/membranes_<step>.png).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Height of each view in pixels.
+        #[arg(long, default_value_t = 600)]
+        height: u32,
     },
     /// Time the complete fluid step against a memory-bandwidth roofline.
     Bench {
@@ -197,6 +238,53 @@ pub fn main() -> Result<()> {
             if json {
                 println!("{}", serde_json::to_string(&fit)?);
             }
+        }
+        Command::Sweep {
+            file,
+            out,
+            jobs,
+            threads,
+            quiet,
+        } => {
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+            let opts = crate::sweep::SweepOptions {
+                exe: std::env::current_exe().context("finding the capsflow executable")?,
+                jobs,
+                threads: threads.unwrap_or((cores / jobs.max(1)).max(1)),
+                quiet,
+            };
+            let report = crate::sweep::run_sweep(&file, &out, &opts)?;
+            if let Some(s) = report.signal {
+                eprintln!(
+                    "sweep interrupted: rerun `capsflow sweep {} --out {}` to continue",
+                    file.display(),
+                    out.display()
+                );
+                std::process::exit(128 + s);
+            }
+            anyhow::ensure!(
+                report.failed.is_empty(),
+                "{} of {} points failed: {} (see sweep.log in their folders)",
+                report.failed.len(),
+                report.points,
+                report.failed.join(", ")
+            );
+        }
+        Command::Plot { dir, out } => {
+            let out = out.unwrap_or_else(|| dir.join("figures"));
+            let written = crate::analysis::figures::plot_sweep(&dir, &out)?;
+            for f in &written {
+                eprintln!("{}", f.describe());
+            }
+        }
+        Command::Render {
+            dir,
+            step,
+            out,
+            height,
+        } => {
+            let path = crate::render::render_run(&dir, step, out.as_deref(), height)?;
+            eprintln!("wrote {}", path.display());
         }
         Command::Bench {
             config: Some(cfg),

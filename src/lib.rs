@@ -15,6 +15,8 @@ pub mod io;
 pub mod lattice;
 pub mod membrane;
 pub mod placement;
+pub mod render;
 pub mod shape;
 pub mod sim;
+pub mod sweep;
 pub mod units;

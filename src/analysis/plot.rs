@@ -117,7 +117,7 @@ pub fn plot_deformation_with(
     Ok(files)
 }
 
-fn with_suffix(stem: &Path, suffix: &str) -> PathBuf {
+pub(crate) fn with_suffix(stem: &Path, suffix: &str) -> PathBuf {
     let mut name: OsString = stem.as_os_str().to_owned();
     name.push(suffix);
     PathBuf::from(name)
@@ -148,7 +148,7 @@ fn validate(series: &[DeformationSeries]) -> Result<(), PlotError> {
 }
 
 /// Registers the embedded font as plotters' "sans-serif" (its default family), once.
-fn ensure_font() -> Result<(), PlotError> {
+pub(crate) fn ensure_font() -> Result<(), PlotError> {
     static REGISTERED: OnceLock<bool> = OnceLock::new();
     let ok = *REGISTERED
         .get_or_init(|| register_font("sans-serif", FontStyle::Normal, DEJAVU_SANS).is_ok());
@@ -193,14 +193,14 @@ fn fit_curve(s: &DeformationSeries) -> Option<Vec<(f64, f64)>> {
     Some(points)
 }
 
-fn min_max(values: impl Iterator<Item = f64>) -> (f64, f64) {
+pub(crate) fn min_max(values: impl Iterator<Item = f64>) -> (f64, f64) {
     values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
         (lo.min(v), hi.max(v))
     })
 }
 
 /// Axis range with a margin, never empty.
-fn padded(lo: f64, hi: f64, include_zero: bool) -> (f64, f64) {
+pub(crate) fn padded(lo: f64, hi: f64, include_zero: bool) -> (f64, f64) {
     let (lo, hi) = if include_zero {
         (lo.min(0.0), hi.max(0.0))
     } else {

@@ -1,0 +1,1171 @@
+//! The paper's figures from a sweep (`capsflow plot DIR`): Guglietta et al. (2023) Figs. 2, 4–6,
+//! 8–14 from `DIR/summary.csv` ([`crate::sweep`]) and the run folders' `capsules.csv`,
+//! `fit.csv` and `suspension.csv`, each as PNG and SVG.
+//!
+//! Encoding as in the paper: colour by Bq (its sequential reds: Bq = 0, 10, 25, 50 are
+//! `fff4f1`, `fdcab6`, `fa694a`, `67000e` as marker fills with black outlines; lines use a
+//! darker ramp so that Bq = 0 shows on white; other Bq interpolate), marker by φ (circle: the
+//! single capsule, then triangle, square, diamond, pentagon, hexagon for φ = 0.01, 0.1, 0.2,
+//! 0.3, 0.4). Error bars are the runs' ± err. The single capsule is the N = 1 runs (or, without
+//! N, the smallest φ). φ groups are the runs' φ rounded to two significant digits.
+//!
+//! Missing values (NaN, absent columns or files) are skipped. A panel without data is drawn
+//! empty with a note saying what it lacks, and a figure without any data is still written,
+//! with that note, so every figure file exists after `plot` and says why it is empty. Against
+//! Ca_eff, a run without Ca_eff (no μ_r) is placed at its Ca, and the axis label says so.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use super::plot::{ensure_font, min_max, padded, with_suffix};
+
+/// One row of `summary.csv`: the run folder and its numeric columns.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    pub run: String,
+    pub values: BTreeMap<String, f64>,
+}
+
+impl Row {
+    /// A column's value, NaN when absent or not a number.
+    pub fn get(&self, key: &str) -> f64 {
+        self.values.get(key).copied().unwrap_or(f64::NAN)
+    }
+}
+
+/// Reads `summary.csv` (any columns; `run` is the run folder, other cells are read as
+/// numbers, non-numbers become NaN).
+pub fn read_summary(path: &Path) -> Result<Vec<Row>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines
+        .next()
+        .with_context(|| format!("{} is empty", path.display()))?
+        .split(',')
+        .collect();
+    let run_col = header.iter().position(|h| *h == "run");
+    let mut rows = Vec::new();
+    for line in lines.filter(|l| !l.trim().is_empty()) {
+        let cells: Vec<&str> = line.split(',').collect();
+        let mut values = BTreeMap::new();
+        for (h, c) in header.iter().zip(&cells) {
+            values.insert(h.to_string(), c.trim().parse::<f64>().unwrap_or(f64::NAN));
+        }
+        let run = run_col
+            .and_then(|k| cells.get(k))
+            .map_or(String::new(), |s| s.to_string());
+        rows.push(Row { run, values });
+    }
+    Ok(rows)
+}
+
+/// Marker shapes (the paper's symbols for φ).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Marker {
+    Circle,
+    Triangle,
+    Square,
+    Diamond,
+    Pentagon,
+    Hexagon,
+}
+
+impl Marker {
+    const ALL: [Marker; 6] = [
+        Marker::Circle,
+        Marker::Triangle,
+        Marker::Square,
+        Marker::Diamond,
+        Marker::Pentagon,
+        Marker::Hexagon,
+    ];
+    /// Vertices around (0, 0) in pixels (y down), radius `r`.
+    fn vertices(self, r: f64) -> Vec<(i32, i32)> {
+        let (n, start, scale) = match self {
+            Marker::Circle => (20, 0.0, 1.0),
+            Marker::Triangle => (3, -90.0, 1.25),
+            Marker::Square => (4, 45.0, 1.1),
+            Marker::Diamond => (4, 0.0, 1.25),
+            Marker::Pentagon => (5, -90.0, 1.1),
+            Marker::Hexagon => (6, 0.0, 1.1),
+        };
+        (0..n)
+            .map(|k| {
+                let a = (start + 360.0 * k as f64 / n as f64).to_radians();
+                (
+                    (r * scale * a.cos()).round() as i32,
+                    (r * scale * a.sin()).round() as i32,
+                )
+            })
+            .collect()
+    }
+}
+
+/// Line dash patterns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Dash {
+    Solid,
+    Dashed,
+    Dotted,
+}
+
+/// One series of a panel: points (x, y, ± err in y; NaN err = none), drawn as markers, a line
+/// (in x order), or both.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Series {
+    /// Legend entry; empty = not in the legend.
+    pub label: String,
+    /// Marker fill (markers) and line colour.
+    pub fill: RGBColor,
+    pub stroke: RGBColor,
+    pub marker: Option<Marker>,
+    pub line: Option<Dash>,
+    pub points: Vec<(f64, f64, f64)>,
+}
+
+/// Where a panel's legend goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Legend {
+    UpperLeft,
+    UpperRight,
+    LowerRight,
+}
+
+/// One panel: axes, series, and a note drawn when it has no data.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Panel {
+    pub title: String,
+    pub x_label: String,
+    pub y_label: String,
+    pub series: Vec<Series>,
+    pub legend: Legend,
+    /// Why the panel is empty, if it is.
+    pub empty_note: String,
+}
+
+impl Panel {
+    fn new(title: &str, x: &str, y: &str) -> Self {
+        Self {
+            title: title.into(),
+            x_label: x.into(),
+            y_label: y.into(),
+            series: Vec::new(),
+            legend: Legend::UpperRight,
+            empty_note: "no data".into(),
+        }
+    }
+    fn points(&self) -> usize {
+        self.series.iter().map(|s| s.points.len()).sum()
+    }
+}
+
+/// A figure: panels on a grid of `columns`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Figure {
+    /// File stem, e.g. `fig04_single_capsule_vs_ca`.
+    pub name: String,
+    pub title: String,
+    pub columns: usize,
+    pub panels: Vec<Panel>,
+}
+
+impl Figure {
+    /// Series with data, over all panels.
+    pub fn series(&self) -> usize {
+        self.panels
+            .iter()
+            .flat_map(|p| &p.series)
+            .filter(|s| !s.points.is_empty())
+            .count()
+    }
+}
+
+/// A figure written by [`write_figure`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Written {
+    pub name: String,
+    pub png: PathBuf,
+    pub svg: PathBuf,
+    /// Series with data.
+    pub series: usize,
+    /// Legend entries (labelled series with data).
+    pub legend: usize,
+    /// Points over all series.
+    pub points: usize,
+    /// Panels without data.
+    pub empty_panels: usize,
+}
+
+impl Written {
+    /// One line for the terminal.
+    pub fn describe(&self) -> String {
+        let empty = if self.points == 0 {
+            " — no data, written with a note".to_string()
+        } else if self.empty_panels > 0 {
+            format!(", {} empty panel(s)", self.empty_panels)
+        } else {
+            String::new()
+        };
+        format!(
+            "{}: {} series, {} points{empty} ({}, .svg)",
+            self.name,
+            self.series,
+            self.points,
+            self.png.display()
+        )
+    }
+}
+
+const PANEL_SIZE: (u32, u32) = (520, 390);
+const SINGLE_PANEL_SIZE: (u32, u32) = (760, 540);
+const TITLE_HEIGHT: u32 = 40;
+
+/// Writes `dir/<name>.png` and `.svg`.
+pub fn write_figure(fig: &Figure, dir: &Path) -> Result<Written> {
+    ensure_font().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let cols = fig.columns.clamp(1, fig.panels.len().max(1));
+    let rows = fig.panels.len().div_ceil(cols).max(1);
+    let panel = if fig.panels.len() == 1 {
+        SINGLE_PANEL_SIZE
+    } else {
+        PANEL_SIZE
+    };
+    let size = (panel.0 * cols as u32, panel.1 * rows as u32 + TITLE_HEIGHT);
+    let stem = dir.join(&fig.name);
+    let (png, svg) = (with_suffix(&stem, ".png"), with_suffix(&stem, ".svg"));
+    {
+        let root = BitMapBackend::new(&png, size).into_drawing_area();
+        draw_figure(root, fig, (rows, cols))
+            .map_err(|e| anyhow::anyhow!("drawing {}: {e}", png.display()))?;
+    }
+    {
+        let root = SVGBackend::new(&svg, size).into_drawing_area();
+        draw_figure(root, fig, (rows, cols))
+            .map_err(|e| anyhow::anyhow!("drawing {}: {e}", svg.display()))?;
+    }
+    let with_data = || {
+        fig.panels
+            .iter()
+            .flat_map(|p| &p.series)
+            .filter(|s| !s.points.is_empty())
+    };
+    Ok(Written {
+        name: fig.name.clone(),
+        png,
+        svg,
+        series: fig.series(),
+        legend: with_data().filter(|s| !s.label.is_empty()).count(),
+        points: fig.panels.iter().map(Panel::points).sum(),
+        empty_panels: fig.panels.iter().filter(|p| p.points() == 0).count(),
+    })
+}
+
+fn draw_figure<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    fig: &Figure,
+    grid: (usize, usize),
+) -> Result<(), String> {
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let body = root
+        .titled(&fig.title, ("sans-serif", 22))
+        .map_err(|e| e.to_string())?;
+    let areas = body.split_evenly(grid);
+    for (panel, area) in fig.panels.iter().zip(areas) {
+        draw_panel(&area, panel)?;
+    }
+    root.present().map_err(|e| e.to_string())
+}
+
+fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &Panel) -> Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    let finite = |v: &&(f64, f64, f64)| v.0.is_finite() && v.1.is_finite();
+    let xs = p.series.iter().flat_map(|s| &s.points).filter(finite);
+    let (x_lo, x_hi) = min_max(xs.clone().map(|v| v.0));
+    let ys = xs.flat_map(|v| {
+        let err = if v.2.is_finite() { v.2.abs() } else { 0.0 };
+        [v.1 - err, v.1 + err]
+    });
+    let (y_lo, y_hi) = min_max(ys);
+    let empty = !x_lo.is_finite();
+    let (x0, x1) = if empty {
+        (0.0, 1.0)
+    } else {
+        padded(x_lo, x_hi, false)
+    };
+    let (y0, y1) = if empty {
+        (0.0, 1.0)
+    } else {
+        padded(y_lo, y_hi, false)
+    };
+    let mut chart = ChartBuilder::on(area)
+        .margin(12)
+        .caption(&p.title, ("sans-serif", 17))
+        .x_label_area_size(42)
+        .y_label_area_size(62)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc(p.x_label.as_str())
+        .y_desc(p.y_label.as_str())
+        .axis_desc_style(("sans-serif", 15))
+        .label_style(("sans-serif", 12))
+        .x_labels(6)
+        .y_labels(6)
+        .light_line_style(WHITE.mix(0.0))
+        .draw()
+        .map_err(e)?;
+    if empty {
+        let (w, h) = area.dim_in_pixel();
+        area.draw_text(
+            &p.empty_note,
+            &TextStyle::from(("sans-serif", 14).into_font()).color(&RGBColor(120, 120, 120)),
+            (70, h as i32 / 2),
+        )
+        .map_err(e)?;
+        let _ = w;
+        return Ok(());
+    }
+    let mut labelled = false;
+    for s in &p.series {
+        let mut pts: Vec<(f64, f64, f64)> =
+            s.points.iter().copied().filter(|v| finite(&v)).collect();
+        if pts.is_empty() {
+            continue;
+        }
+        pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let line_style = s.stroke.stroke_width(2);
+        chart
+            .draw_series(
+                pts.iter()
+                    .filter(|v| v.2.is_finite() && v.2 > 0.0)
+                    .map(|v| {
+                        ErrorBar::new_vertical(
+                            v.0,
+                            v.1 - v.2,
+                            v.1,
+                            v.1 + v.2,
+                            BLACK.stroke_width(1),
+                            6,
+                        )
+                    }),
+            )
+            .map_err(e)?;
+        // The legend entry goes on the last element drawn (the markers where there are any).
+        let legend = !s.label.is_empty();
+        let line = pts.iter().map(|v| (v.0, v.1));
+        let line_anno = match s.line {
+            Some(Dash::Solid) => Some(
+                chart
+                    .draw_series(LineSeries::new(line, line_style))
+                    .map_err(e)?,
+            ),
+            Some(Dash::Dashed) => Some(
+                chart
+                    .draw_series(DashedLineSeries::new(line, 9, 6, line_style))
+                    .map_err(e)?,
+            ),
+            Some(Dash::Dotted) => Some(
+                chart
+                    .draw_series(DashedLineSeries::new(line, 2, 4, line_style))
+                    .map_err(e)?,
+            ),
+            None => None,
+        };
+        if let (Some(a), None, true) = (line_anno, s.marker, legend) {
+            add_legend(a, s);
+            labelled = true;
+        }
+        if let Some(m) = s.marker {
+            let fill = s.fill;
+            let a = chart
+                .draw_series(pts.iter().map(|v| {
+                    let ring = outline(m, (0, 0));
+                    EmptyElement::at((v.0, v.1))
+                        + Polygon::new(ring.clone(), fill.filled())
+                        + PathElement::new(ring, BLACK.stroke_width(1))
+                }))
+                .map_err(e)?;
+            if legend {
+                add_legend(a, s);
+                labelled = true;
+            }
+        }
+    }
+    if labelled {
+        chart
+            .configure_series_labels()
+            .label_font(("sans-serif", 12))
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(150, 150, 150))
+            .position(match p.legend {
+                Legend::UpperLeft => SeriesLabelPosition::UpperLeft,
+                Legend::UpperRight => SeriesLabelPosition::UpperRight,
+                Legend::LowerRight => SeriesLabelPosition::LowerRight,
+            })
+            .draw()
+            .map_err(e)?;
+    }
+    Ok(())
+}
+
+const MARKER_RADIUS: f64 = 5.0;
+
+/// The legend entry of a series: its line sample and marker.
+fn add_legend<'a, DB: DrawingBackend + 'a>(
+    a: &mut plotters::chart::SeriesAnno<'a, DB>,
+    s: &Series,
+) {
+    let (marker, dash, fill, stroke) = (s.marker, s.line, s.fill, s.stroke);
+    a.label(s.label.as_str()).legend(move |(x, y)| {
+        // Three segments show the dash pattern (none without a line).
+        let segments: [(i32, i32); 3] = match dash {
+            Some(Dash::Solid) => [(0, 8), (7, 15), (14, 22)],
+            Some(Dash::Dashed) => [(0, 6), (9, 14), (17, 22)],
+            Some(Dash::Dotted) => [(0, 2), (10, 12), (20, 22)],
+            None => [(11, 11); 3],
+        };
+        let seg = |k: usize| {
+            PathElement::new(
+                vec![(segments[k].0, 0), (segments[k].1, 0)],
+                stroke.stroke_width(2),
+            )
+        };
+        let ring = match marker {
+            Some(m) => outline(m, (11, 0)),
+            None => vec![(11, 0)],
+        };
+        EmptyElement::at((x, y))
+            + seg(0)
+            + seg(1)
+            + seg(2)
+            + Polygon::new(ring.clone(), fill.filled())
+            + PathElement::new(ring, BLACK.stroke_width(1))
+    });
+}
+
+/// A marker's outline: its vertices around `at` (pixels), closed.
+fn outline(m: Marker, at: (i32, i32)) -> Vec<(i32, i32)> {
+    let mut v: Vec<(i32, i32)> = m
+        .vertices(MARKER_RADIUS)
+        .into_iter()
+        .map(|(x, y)| (x + at.0, y + at.1))
+        .collect();
+    v.push(v[0]);
+    v
+}
+
+/// The paper's Bq knots and colours: marker fills, and a darker ramp for lines.
+const BQ_KNOTS: [f64; 4] = [0.0, 10.0, 25.0, 50.0];
+const BQ_FILL: [(u8, u8, u8); 4] = [
+    (255, 244, 241),
+    (253, 202, 182),
+    (250, 105, 74),
+    (103, 0, 14),
+];
+const BQ_LINE: [(u8, u8, u8); 4] = [(244, 165, 130), (239, 101, 72), (203, 24, 29), (103, 0, 14)];
+
+fn ramp(bq: f64, colours: &[(u8, u8, u8); 4]) -> RGBColor {
+    let bq = if bq.is_finite() {
+        bq.clamp(0.0, 50.0)
+    } else {
+        0.0
+    };
+    let k = (0..3).find(|&k| bq <= BQ_KNOTS[k + 1]).unwrap_or(2);
+    let t = (bq - BQ_KNOTS[k]) / (BQ_KNOTS[k + 1] - BQ_KNOTS[k]);
+    let mix = |a: u8, b: u8| (a as f64 + t * (b as f64 - a as f64)).round() as u8;
+    let (a, b) = (colours[k], colours[k + 1]);
+    RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
+}
+
+/// The marker fill of a Bq.
+pub fn bq_fill(bq: f64) -> RGBColor {
+    ramp(bq, &BQ_FILL)
+}
+/// The line colour of a Bq.
+pub fn bq_line(bq: f64) -> RGBColor {
+    ramp(bq, &BQ_LINE)
+}
+
+/// The paper's φ values after the single capsule, with their markers.
+const PAPER_PHI: [f64; 5] = [0.01, 0.1, 0.2, 0.3, 0.4];
+
+/// A φ group: the single capsule, or a suspension at a rounded φ.
+#[derive(Debug, Clone, Copy, PartialEq, PartialOrd)]
+pub struct PhiGroup {
+    pub single: bool,
+    /// φ rounded to two significant digits.
+    pub phi: f64,
+}
+
+impl PhiGroup {
+    pub fn marker(&self) -> Marker {
+        if self.single {
+            return Marker::Circle;
+        }
+        let nearest = PAPER_PHI.iter().enumerate().min_by(|a, b| {
+            (a.1.ln() - self.phi.ln())
+                .abs()
+                .total_cmp(&(b.1.ln() - self.phi.ln()).abs())
+        });
+        match nearest {
+            Some((k, p)) if (p / self.phi).ln().abs() < 0.2 => Marker::ALL[k + 1],
+            _ => Marker::ALL[1 + (self.phi * 1e3) as usize % 5],
+        }
+    }
+    pub fn label(&self) -> String {
+        if self.single {
+            format!("single capsule (φ = {})", fmt_num(self.phi))
+        } else {
+            format!("φ = {}", fmt_num(self.phi))
+        }
+    }
+}
+
+/// Two significant digits.
+fn round2(v: f64) -> f64 {
+    if v == 0.0 || !v.is_finite() {
+        return v;
+    }
+    let e = 10f64.powi(v.abs().log10().floor() as i32 - 1);
+    (v / e).round() * e
+}
+
+fn fmt_num(v: f64) -> String {
+    let s = format!("{:.6}", round2(v));
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    s.to_string()
+}
+
+/// The rows as read, with the groupings the figures use.
+struct Data<'a> {
+    dir: &'a Path,
+    rows: &'a [Row],
+    min_phi: f64,
+}
+
+impl<'a> Data<'a> {
+    fn new(dir: &'a Path, rows: &'a [Row]) -> Self {
+        let min_phi = rows
+            .iter()
+            .map(|r| r.get("phi"))
+            .filter(|v| v.is_finite())
+            .fold(f64::INFINITY, f64::min);
+        Self { dir, rows, min_phi }
+    }
+    fn group(&self, r: &Row) -> PhiGroup {
+        let n = r.get("N");
+        let phi = r.get("phi");
+        PhiGroup {
+            single: n == 1.0 || (n.is_nan() && phi == self.min_phi),
+            phi: round2(phi),
+        }
+    }
+    fn singles(&self) -> Vec<&'a Row> {
+        self.rows.iter().filter(|r| self.group(r).single).collect()
+    }
+    /// φ groups present, single capsule first.
+    fn groups(&self) -> Vec<PhiGroup> {
+        let mut g: Vec<PhiGroup> = self
+            .rows
+            .iter()
+            .map(|r| self.group(r))
+            .filter(|g| g.phi.is_finite())
+            .collect();
+        g.sort_by(|a, b| b.single.cmp(&a.single).then(a.phi.total_cmp(&b.phi)));
+        g.dedup();
+        g
+    }
+    fn bqs(rows: &[&Row]) -> Vec<f64> {
+        let mut b: Vec<f64> = rows
+            .iter()
+            .map(|r| r.get("Bq"))
+            .filter(|v| v.is_finite())
+            .collect();
+        b.sort_by(f64::total_cmp);
+        b.dedup();
+        b
+    }
+}
+
+/// A series of `rows` at one Bq: y (± err) against x.
+fn series_of(
+    rows: &[&Row],
+    bq: f64,
+    marker: Marker,
+    label: String,
+    point: &dyn Fn(&Row) -> (f64, f64, f64),
+) -> Series {
+    Series {
+        label,
+        fill: bq_fill(bq),
+        stroke: bq_line(bq),
+        marker: Some(marker),
+        line: Some(Dash::Solid),
+        points: rows
+            .iter()
+            .filter(|r| r.get("Bq") == bq)
+            .map(|r| point(r))
+            .collect(),
+    }
+}
+
+/// One series per Bq of `rows`.
+fn by_bq(rows: &[&Row], marker: Marker, point: &dyn Fn(&Row) -> (f64, f64, f64)) -> Vec<Series> {
+    Data::bqs(rows)
+        .into_iter()
+        .map(|bq| series_of(rows, bq, marker, format!("Bq = {}", fmt_num(bq)), point))
+        .collect()
+}
+
+/// One series per φ group of `groups` and Bq, over the rows that pass `keep`; series without a
+/// finite value are left out.
+fn by_bq_and_phi(
+    d: &Data,
+    groups: &[PhiGroup],
+    keep: &dyn Fn(&Row) -> bool,
+    point: &dyn Fn(&Row) -> (f64, f64, f64),
+) -> Vec<Series> {
+    let mut out = Vec::new();
+    for g in groups {
+        let rows: Vec<&Row> = d
+            .rows
+            .iter()
+            .filter(|r| d.group(r) == *g && keep(r))
+            .collect();
+        for bq in Data::bqs(&rows) {
+            let label = format!("Bq = {}, {}", fmt_num(bq), g.label());
+            let s = series_of(&rows, bq, g.marker(), label, point);
+            if s.points.iter().any(|p| p.1.is_finite()) {
+                out.push(s);
+            }
+        }
+    }
+    out
+}
+
+fn col(name: &'static str) -> impl Fn(&Row) -> (f64, f64, f64) {
+    move |r: &Row| (r.get("Ca"), r.get(name), r.get(&format!("{name}_err")))
+}
+
+/// Ca_eff, or Ca where it is missing (the bool: whether any was missing).
+fn ca_eff(r: &Row) -> f64 {
+    let v = r.get("Ca_eff");
+    if v.is_finite() {
+        v
+    } else {
+        r.get("Ca")
+    }
+}
+
+const SINGLE_NOTE: &str = "no single-capsule runs (N = 1) in summary.csv";
+
+/// Every figure of the paper that a sweep feeds, built from `rows` and the run folders of `dir`.
+pub fn figures(dir: &Path, rows: &[Row]) -> Vec<Figure> {
+    let d = Data::new(dir, rows);
+    let singles = d.singles();
+    let mut out = vec![fig02(&d, &singles)];
+    // Fig. 4: single capsule against Ca.
+    let mut panels = Vec::new();
+    for (title, y, key, legend) in [
+        (
+            "(a) steady deformation",
+            "D_bar (steady D of the fit)",
+            "D_bar",
+            Legend::UpperLeft,
+        ),
+        ("(b) inclination", "θ (rad)", "theta", Legend::UpperRight),
+        (
+            "(c) loading time",
+            "t_L (units of t*)",
+            "t_L",
+            Legend::UpperRight,
+        ),
+        (
+            "(d) frequency",
+            "ω (units of 1/t*)",
+            "omega",
+            Legend::UpperLeft,
+        ),
+    ] {
+        let mut p = Panel::new(title, "Ca", y);
+        p.series = by_bq(&singles, Marker::Circle, &col(key));
+        p.legend = legend;
+        p.empty_note = SINGLE_NOTE.into();
+        panels.push(p);
+    }
+    out.push(Figure {
+        name: "fig04_single_capsule_vs_ca".into(),
+        title: "Fig. 4: single capsule, steady deformation and transient against Ca".into(),
+        columns: 2,
+        panels,
+    });
+    out.push(fig05(&d, &singles));
+    // Fig. 6: radii of the single capsule.
+    let panels = (1..=3)
+        .map(|i| {
+            let key: &'static str = ["r1", "r2", "r3"][i - 1];
+            let mut p = Panel::new(
+                &format!("({}) r{i}/R", ["a", "b", "c"][i - 1]),
+                "Ca",
+                &format!("r{i}/R"),
+            );
+            p.series = by_bq(&singles, Marker::Circle, &move |r: &Row| {
+                let radius = r.get("R");
+                (
+                    r.get("Ca"),
+                    r.get(key) / radius,
+                    r.get(&format!("{key}_err")) / radius,
+                )
+            });
+            p.legend = if i == 1 {
+                Legend::UpperLeft
+            } else {
+                Legend::LowerRight
+            };
+            p.empty_note = SINGLE_NOTE.into();
+            p
+        })
+        .collect();
+    out.push(Figure {
+        name: "fig06_radii_vs_ca".into(),
+        title: "Fig. 6: single capsule, main radii against Ca".into(),
+        columns: 3,
+        panels,
+    });
+    out.push(fig08(&d));
+    // Figs. 9–11, 13: one panel per φ against Ca_eff.
+    let missing_eff = rows.iter().any(|r| !r.get("Ca_eff").is_finite());
+    let x_eff = if missing_eff {
+        "Ca_eff = Ca μ_r (Ca where μ_r is missing)"
+    } else {
+        "Ca_eff = Ca μ_r"
+    };
+    for (name, title, y, key) in [
+        (
+            "fig09_deformation_vs_ca_eff",
+            "Fig. 9: capsule-averaged steady deformation",
+            "⟨D_bar⟩ (capsule-averaged steady D)",
+            "D_bar",
+        ),
+        (
+            "fig10_inclination_vs_ca_eff",
+            "Fig. 10: capsule-averaged inclination",
+            "⟨θ⟩ (rad)",
+            "theta",
+        ),
+        (
+            "fig11_loading_time_vs_ca_eff",
+            "Fig. 11: capsule-averaged loading time",
+            "⟨t_L⟩ (units of t*)",
+            "t_L",
+        ),
+        (
+            "fig13_frequency_vs_ca_eff",
+            "Fig. 13: capsule-averaged frequency",
+            "⟨ω⟩ (units of 1/t*)",
+            "omega",
+        ),
+    ] {
+        if name.starts_with("fig13") {
+            out.push(fig12(&d));
+        }
+        out.push(per_phi(&d, name, title, &[(y, key)], x_eff, 3));
+    }
+    out.push(per_phi(
+        &d,
+        "fig14_radii_vs_ca_eff",
+        "Fig. 14: capsule-averaged main radii",
+        &[("⟨r1⟩/R", "r1"), ("⟨r2⟩/R", "r2"), ("⟨r3⟩/R", "r3")],
+        x_eff,
+        0,
+    ));
+    out
+}
+
+/// Panels per φ group (columns) and per quantity (rows); `columns` = 0: one column per group.
+fn per_phi(
+    d: &Data,
+    name: &str,
+    title: &str,
+    quantities: &[(&str, &'static str)],
+    x: &str,
+    columns: usize,
+) -> Figure {
+    let groups = d.groups();
+    let mut panels = Vec::new();
+    for (qi, &(y, key)) in quantities.iter().enumerate() {
+        for (gi, g) in groups.iter().enumerate() {
+            let rows: Vec<&Row> = d.rows.iter().filter(|r| d.group(r) == *g).collect();
+            let letter = (b'a' + (qi * groups.len() + gi) as u8 % 26) as char;
+            let mut p = Panel::new(&format!("({letter}) {}", g.label()), x, y);
+            let radius = key.starts_with('r');
+            p.series = by_bq(&rows, g.marker(), &move |r: &Row| {
+                let scale = if radius { r.get("R") } else { 1.0 };
+                (
+                    ca_eff(r),
+                    r.get(key) / scale,
+                    r.get(&format!("{key}_err")) / scale,
+                )
+            });
+            p.legend = if key == "D_bar" || key == "r1" {
+                Legend::UpperLeft
+            } else {
+                Legend::UpperRight
+            };
+            panels.push(p);
+        }
+    }
+    if panels.is_empty() {
+        let mut p = Panel::new("", x, quantities[0].0);
+        p.empty_note = "no runs in summary.csv".into();
+        panels.push(p);
+    }
+    Figure {
+        name: name.into(),
+        title: format!("{title} against Ca_eff, one panel per φ"),
+        columns: if columns == 0 {
+            groups.len().max(1)
+        } else {
+            columns
+        },
+        panels,
+    }
+}
+
+/// The single-capsule runs at the Ca closest to the paper's Ca = 0.2 of Figs. 2 and 5.
+fn runs_near_ca02<'a>(singles: &[&'a Row]) -> Option<(f64, Vec<&'a Row>)> {
+    let ca = singles
+        .iter()
+        .map(|r| r.get("Ca"))
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .min_by(|a, b| {
+            (a.ln() - 0.2f64.ln())
+                .abs()
+                .total_cmp(&(b.ln() - 0.2f64.ln()).abs())
+        })?;
+    let rows = singles
+        .iter()
+        .copied()
+        .filter(|r| r.get("Ca") == ca)
+        .collect();
+    Some((ca, rows))
+}
+
+/// A one-panel figure against time at the Ca of [`runs_near_ca02`].
+fn time_figure(name: &str, title: &str, ca: Option<f64>, p: Panel) -> Figure {
+    Figure {
+        name: name.into(),
+        title: match ca {
+            Some(ca) => format!("{title} at Ca = {}", fmt_num(ca)),
+            None => title.into(),
+        },
+        columns: 1,
+        panels: vec![p],
+    }
+}
+
+/// At most this many markers per D(t) series.
+const MAX_MARKERS: usize = 60;
+
+fn fig02(d: &Data, singles: &[&Row]) -> Figure {
+    let mut p = Panel::new("", "t/t*", "D");
+    p.legend = Legend::LowerRight;
+    p.empty_note = SINGLE_NOTE.into();
+    let near = runs_near_ca02(singles);
+    let ca = near.as_ref().map(|n| n.0);
+    let mut missing = Vec::new();
+    if let Some((_, rows)) = near {
+        for bq in Data::bqs(&rows) {
+            let Some(r) = rows.iter().find(|r| r.get("Bq") == bq) else {
+                continue;
+            };
+            let run = d.dir.join(&r.run);
+            let Ok(series) = crate::sim::capsule_run::read_capsules_csv(&run.join("capsules.csv"))
+            else {
+                missing.push(format!("{}/capsules.csv", r.run));
+                continue;
+            };
+            let Some(k) = series.header.iter().position(|h| h == "D") else {
+                continue;
+            };
+            let times = &series.times[0];
+            let mean: Vec<f64> = (0..times.len())
+                .map(|i| {
+                    series
+                        .columns
+                        .iter()
+                        .map(|c| c[k].get(i).copied().unwrap_or(f64::NAN))
+                        .sum::<f64>()
+                        / series.columns.len() as f64
+                })
+                .collect();
+            let stride = times.len().div_ceil(MAX_MARKERS).max(1);
+            p.series.push(Series {
+                label: format!("Bq = {}", fmt_num(bq)),
+                fill: bq_fill(bq),
+                stroke: bq_line(bq),
+                marker: Some(Marker::Circle),
+                line: None,
+                points: times
+                    .iter()
+                    .zip(&mean)
+                    .step_by(stride)
+                    .map(|(&t, &v)| (t, v, f64::NAN))
+                    .collect(),
+            });
+            if let Some((d_bar, t_l, omega)) = read_average_fit(&run.join("fit.csv")) {
+                let (t0, t1) = min_max(times.iter().copied());
+                p.series.push(Series {
+                    label: String::new(),
+                    fill: bq_fill(bq),
+                    stroke: bq_line(bq),
+                    marker: None,
+                    line: Some(Dash::Solid),
+                    points: (0..300)
+                        .map(|i| {
+                            let t = t0 + (t1 - t0) * i as f64 / 299.0;
+                            (t, super::transient_model(t, d_bar, t_l, omega), f64::NAN)
+                        })
+                        .collect(),
+                });
+            }
+        }
+        if !missing.is_empty() {
+            p.empty_note = format!("missing {}", missing.join(", "));
+        }
+    }
+    time_figure(
+        "fig02_deformation_vs_time",
+        "Fig. 2: single capsule, D(t/t*) and its fit",
+        ca,
+        p,
+    )
+}
+
+/// D̄, t_L, ω of the capsule-averaged fit (capsule −1) in a `fit.csv`.
+fn read_average_fit(path: &Path) -> Option<(f64, f64, f64)> {
+    let table = read_table(path)?;
+    let row = table
+        .rows
+        .iter()
+        .find(|r| table.get(r, "capsule") == Some(-1.0))?;
+    Some((
+        table.get(row, "D_bar")?,
+        table.get(row, "t_L")?,
+        table.get(row, "omega")?,
+    ))
+}
+
+/// A numeric CSV with its header.
+struct Table {
+    header: Vec<String>,
+    rows: Vec<Vec<f64>>,
+}
+
+impl Table {
+    fn get(&self, row: &[f64], name: &str) -> Option<f64> {
+        let k = self.header.iter().position(|h| h == name)?;
+        row.get(k).copied()
+    }
+    fn column(&self, name: &str) -> Option<Vec<f64>> {
+        let k = self.header.iter().position(|h| h == name)?;
+        Some(
+            self.rows
+                .iter()
+                .map(|r| r.get(k).copied().unwrap_or(f64::NAN))
+                .collect(),
+        )
+    }
+}
+
+fn read_table(path: &Path) -> Option<Table> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let mut lines = text.lines();
+    let header = lines.next()?.split(',').map(String::from).collect();
+    let rows = lines
+        .map(|l| {
+            l.split(',')
+                .map(|c| c.parse().unwrap_or(f64::NAN))
+                .collect()
+        })
+        .collect();
+    Some(Table { header, rows })
+}
+
+fn fig05(d: &Data, singles: &[&Row]) -> Figure {
+    let mut p = Panel::new("", "t/t*", "Σ_xz / (μ × shear rate)");
+    p.legend = Legend::LowerRight;
+    p.empty_note = "no suspension.csv (sxz_elastic, sxz_viscous, sxz_particle) in the single-capsule run folders".into();
+    let near = runs_near_ca02(singles);
+    let ca = near.as_ref().map(|n| n.0);
+    if let Some((_, rows)) = near {
+        let bqs = Data::bqs(&rows);
+        // The paper shows the smallest and largest Bq.
+        let shown: Vec<f64> = match (bqs.first(), bqs.last()) {
+            (Some(&a), Some(&b)) if a != b => vec![a, b],
+            (Some(&a), _) => vec![a],
+            _ => vec![],
+        };
+        for bq in shown {
+            let Some(r) = rows.iter().find(|r| r.get("Bq") == bq) else {
+                continue;
+            };
+            let Some(t) = read_table(&d.dir.join(&r.run).join("suspension.csv")) else {
+                continue;
+            };
+            let Some(time) = t.column("time") else {
+                continue;
+            };
+            for (key, what, dash) in [
+                ("sxz_elastic", "elastic", Dash::Dotted),
+                ("sxz_viscous", "viscous", Dash::Dashed),
+                ("sxz_particle", "total", Dash::Solid),
+            ] {
+                let values = match (t.column(key), key) {
+                    (Some(v), _) => v,
+                    (None, "sxz_particle") => {
+                        match (t.column("sxz_elastic"), t.column("sxz_viscous")) {
+                            (Some(a), Some(b)) => a.iter().zip(&b).map(|(a, b)| a + b).collect(),
+                            _ => continue,
+                        }
+                    }
+                    _ => continue,
+                };
+                p.series.push(Series {
+                    label: format!("Bq = {}, {what}", fmt_num(bq)),
+                    fill: bq_fill(bq),
+                    stroke: if bq == 0.0 {
+                        RGBColor(230, 120, 20)
+                    } else {
+                        bq_line(bq)
+                    },
+                    marker: None,
+                    line: Some(dash),
+                    points: time
+                        .iter()
+                        .zip(&values)
+                        .map(|(&t, &v)| (t, v, f64::NAN))
+                        .collect(),
+                });
+            }
+        }
+    }
+    time_figure(
+        "fig05_particle_stress_vs_time",
+        "Fig. 5: single capsule, particle stress Σ_xz(t)",
+        ca,
+        p,
+    )
+}
+
+fn fig08(d: &Data) -> Figure {
+    let groups: Vec<PhiGroup> = d.groups().into_iter().filter(|g| !g.single).collect();
+    // The paper's panel (a) shows φ = 0.1 and 0.4; all suspensions where those are absent.
+    let paper: Vec<PhiGroup> = groups
+        .iter()
+        .copied()
+        .filter(|g| g.phi == 0.1 || g.phi == 0.4)
+        .collect();
+    let shown = if paper.len() == 2 { paper } else { groups };
+    let mut a = Panel::new("(a) against Ca", "Ca", "μ_r = μ_s/μ");
+    a.empty_note = "no μ_r in summary.csv (runs without the suspension stress)".into();
+    a.series = by_bq_and_phi(d, &shown, &|_| true, &col("mu_r"));
+    // (b) against φ at the largest Ca, with Einstein's and Batchelor's predictions.
+    let ca_max = d
+        .rows
+        .iter()
+        .map(|r| r.get("Ca"))
+        .filter(|v| v.is_finite())
+        .fold(f64::NAN, f64::max);
+    let mut b = Panel::new(
+        &format!("(b) against φ at Ca = {}", fmt_num(ca_max)),
+        "φ",
+        "μ_r = μ_s/μ",
+    );
+    b.legend = Legend::UpperLeft;
+    b.empty_note = a.empty_note.clone();
+    let rows: Vec<&Row> = d.rows.iter().filter(|r| r.get("Ca") == ca_max).collect();
+    for bq in Data::bqs(&rows) {
+        let mut s = series_of(
+            &rows,
+            bq,
+            Marker::Square,
+            format!("Bq = {}", fmt_num(bq)),
+            &|r: &Row| (r.get("phi"), r.get("mu_r"), r.get("mu_r_err")),
+        );
+        s.line = None;
+        if s.points.iter().any(|p| p.1.is_finite()) {
+            b.series.push(s);
+        }
+    }
+    if !b.series.is_empty() {
+        let phi_max = rows
+            .iter()
+            .map(|r| r.get("phi"))
+            .filter(|v| v.is_finite())
+            .fold(0.0, f64::max);
+        let curve = |f: &dyn Fn(f64) -> f64| -> Vec<(f64, f64, f64)> {
+            (0..=50)
+                .map(|i| {
+                    let phi = phi_max * i as f64 / 50.0;
+                    (phi, f(phi), f64::NAN)
+                })
+                .collect()
+        };
+        for (label, dash, f) in [
+            (
+                "Einstein 1 + 2.5φ",
+                Dash::Solid,
+                &(|p: f64| 1.0 + 2.5 * p) as &dyn Fn(f64) -> f64,
+            ),
+            ("Batchelor 1 + 2.5φ + 5.2φ²", Dash::Dashed, &|p: f64| {
+                1.0 + 2.5 * p + 5.2 * p * p
+            }),
+        ] {
+            b.series.push(Series {
+                label: label.into(),
+                fill: BLACK,
+                stroke: BLACK,
+                marker: None,
+                line: Some(dash),
+                points: curve(f),
+            });
+        }
+    }
+    Figure {
+        name: "fig08_relative_viscosity".into(),
+        title: "Fig. 8: relative viscosity of the suspension".into(),
+        columns: 2,
+        panels: vec![a, b],
+    }
+}
+
+fn fig12(d: &Data) -> Figure {
+    let mut p = Panel::new("", "Ca", "Σ^v_xz / Σ^p_xz");
+    p.empty_note = "no sigma_v_over_sigma_p in summary.csv for runs with Bq > 0".into();
+    p.series = by_bq_and_phi(d, &d.groups(), &|r| r.get("Bq") > 0.0, &|r: &Row| {
+        (r.get("Ca"), r.get("sigma_v_over_sigma_p"), f64::NAN)
+    });
+    Figure {
+        name: "fig12_viscous_stress_fraction".into(),
+        title: "Fig. 12: viscous part of the particle stress".into(),
+        columns: 1,
+        panels: vec![p],
+    }
+}
+
+/// `capsflow plot DIR`: every figure from `DIR/summary.csv` into `out` (created).
+pub fn plot_sweep(dir: &Path, out: &Path) -> Result<Vec<Written>> {
+    let rows = read_summary(&dir.join("summary.csv"))?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    figures(dir, &rows)
+        .iter()
+        .map(|f| write_figure(f, out))
+        .collect()
+}
