@@ -412,3 +412,26 @@ fn plot_writes_every_figure_with_its_series() {
     std::fs::remove_dir_all(&dir).ok();
     std::fs::remove_dir_all(&bare).ok();
 }
+
+/// The presets expand to the grids their comments describe, and their single-capsule points
+/// (which need no [suspension] section) load as configurations.
+#[test]
+fn presets_expand_to_their_grids() {
+    let examples = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples");
+    for (file, points, singles) in [("paper_sweep.toml", 120, 20), ("quick_sweep.toml", 48, 16)] {
+        let sweep = capsflow::sweep::SweepFile::load(&examples.join(file)).unwrap();
+        assert!(sweep.base.exists(), "{file}: {}", sweep.base.display());
+        let pts = sweep.points().unwrap();
+        assert_eq!(pts.len(), points, "{file}");
+        let single: Vec<_> = pts
+            .iter()
+            .filter(|p| p.name.starts_with("centres="))
+            .collect();
+        assert_eq!(single.len(), singles, "{file}");
+        for p in single {
+            let l = capsflow::config::load(&sweep.base, &p.overrides)
+                .unwrap_or_else(|e| panic!("{file}: {}: {e}", p.name));
+            assert!(l.config.run.checkpoint_every > 0.0);
+        }
+    }
+}
