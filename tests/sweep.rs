@@ -435,3 +435,76 @@ fn presets_expand_to_their_grids() {
         }
     }
 }
+
+/// SIGTERM to the sweep mid-run: the running point checkpoints and stops, the sweep exits with
+/// 128 + 15; the next sweep resumes it to the result of an uninterrupted run.
+#[test]
+fn a_killed_sweep_resumes_its_point() {
+    let dir = tmpdir("kill");
+    std::fs::write(dir.join("tiny.toml"), TINY).unwrap();
+    // 12 t* at Ca = 0.4: 10 368 steps, a few seconds; checkpoints every t*.
+    std::fs::write(
+        dir.join("s.toml"),
+        "base = \"tiny.toml\"\n[grid]\n\"capsule.capillary\" = [0.4]\n[set]\n\"run.duration\" = 12.0\n",
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let point = out.join("capillary=0.4");
+    let sweep = || {
+        let mut cmd = bin();
+        cmd.arg("sweep")
+            .arg(dir.join("s.toml"))
+            .arg("--out")
+            .arg(&out)
+            .args(["--threads", "1", "--quiet"]);
+        cmd
+    };
+    let mut child = sweep().spawn().unwrap();
+    // Wait for the point's first scheduled checkpoint after step 0, then stop the sweep.
+    let t0 = std::time::Instant::now();
+    while capsflow::io::checkpoint::list(&point.join("checkpoints")).map_or(0, |l| l.len()) < 2 {
+        assert!(t0.elapsed().as_secs() < 60, "no checkpoint appeared");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let status = child.wait().unwrap();
+    assert_eq!(
+        status.code(),
+        Some(128 + 15),
+        "the sweep was not interrupted"
+    );
+    assert!(!point.join("summary.json").exists());
+    assert_eq!(
+        capsflow::sweep::state_of(&point),
+        capsflow::sweep::State::Interrupted
+    );
+    let o = sweep().output().unwrap();
+    ok(o);
+    assert!(std::fs::read_to_string(point.join("sweep.log"))
+        .unwrap()
+        .contains("resuming from"));
+    // The same point uninterrupted.
+    ok(bin()
+        .arg("run")
+        .arg(dir.join("tiny.toml"))
+        .arg("--out")
+        .arg(dir.join("reference"))
+        .args(["--quiet", "--threads", "1"])
+        .args([
+            "--set",
+            "run.duration=12.0",
+            "--set",
+            "capsule.capillary=0.4",
+        ])
+        .args(["--set", "run.checkpoint_every=1.0"])
+        .output()
+        .unwrap());
+    assert_eq!(
+        std::fs::read_to_string(point.join("capsules.csv")).unwrap(),
+        std::fs::read_to_string(dir.join("reference/capsules.csv")).unwrap()
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
