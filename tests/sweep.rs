@@ -396,7 +396,7 @@ fn plot_writes_every_figure_with_its_series() {
     let bare = tmpdir("plot-bare");
     std::fs::write(
         bare.join("summary.csv"),
-        "run,Ca,Bq,phi,N,D_bar\na,0.1,0,0.001,1,0.1\nb,0.2,0,0.001,1,0.2\n",
+        "run,Ca,Bq,phi,N,D_bar,converged\na,0.1,0,0.001,1,0.1,1\nb,0.2,0,0.001,1,0.2,0\n",
     )
     .unwrap();
     let o = bin().arg("plot").arg(&bare).output().unwrap();
@@ -459,7 +459,7 @@ fn a_killed_sweep_resumes_its_point() {
             .args(["--threads", "1", "--quiet"]);
         cmd
     };
-    let mut child = sweep().spawn().unwrap();
+    let mut child = sweep().stderr(std::process::Stdio::null()).spawn().unwrap();
     // Wait for the point's first scheduled checkpoint after step 0, then stop the sweep.
     let t0 = std::time::Instant::now();
     while capsflow::io::checkpoint::list(&point.join("checkpoints")).map_or(0, |l| l.len()) < 2 {

@@ -9,7 +9,8 @@
 //! 0.3, 0.4). Error bars are the runs' ± err. The single capsule is the N = 1 runs (or, without
 //! N, the smallest φ). φ groups are the runs' φ rounded to two significant digits.
 //!
-//! Missing values (NaN, absent columns or files) are skipped. A panel without data is drawn
+//! Missing values (NaN, absent columns or files) are skipped, and so are D̄, t_L and ω of fits
+//! that did not converge (`converged` = 0). A panel without data is drawn
 //! empty with a note saying what it lacks, and a figure without any data is still written,
 //! with that note, so every figure file exists after `plot` and says why it is empty. Against
 //! Ca_eff, a run without Ca_eff (no μ_r) is placed at its Ca, and the axis label says so.
@@ -128,6 +129,16 @@ pub struct Series {
     pub points: Vec<(f64, f64, f64)>,
 }
 
+impl Series {
+    /// The points that are drawn (finite x and y).
+    pub fn drawn(&self) -> usize {
+        self.points
+            .iter()
+            .filter(|p| p.0.is_finite() && p.1.is_finite())
+            .count()
+    }
+}
+
 /// Where a panel's legend goes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Legend {
@@ -160,7 +171,7 @@ impl Panel {
         }
     }
     fn points(&self) -> usize {
-        self.series.iter().map(|s| s.points.len()).sum()
+        self.series.iter().map(Series::drawn).sum()
     }
 }
 
@@ -180,7 +191,7 @@ impl Figure {
         self.panels
             .iter()
             .flat_map(|p| &p.series)
-            .filter(|s| !s.points.is_empty())
+            .filter(|s| s.drawn() > 0)
             .count()
     }
 }
@@ -252,7 +263,7 @@ pub fn write_figure(fig: &Figure, dir: &Path) -> Result<Written> {
         fig.panels
             .iter()
             .flat_map(|p| &p.series)
-            .filter(|s| !s.points.is_empty())
+            .filter(|s| s.drawn() > 0)
     };
     Ok(Written {
         name: fig.name.clone(),
@@ -650,10 +661,20 @@ fn by_bq_and_phi(
 }
 
 fn col(name: &'static str) -> impl Fn(&Row) -> (f64, f64, f64) {
-    move |r: &Row| (r.get("Ca"), r.get(name), r.get(&format!("{name}_err")))
+    move |r: &Row| (r.get("Ca"), value(r, name), r.get(&format!("{name}_err")))
 }
 
-/// Ca_eff, or Ca where it is missing (the bool: whether any was missing).
+/// A column's value, NaN (left out) for D̄, t_L and ω of a fit that did not converge.
+fn value(r: &Row, key: &str) -> f64 {
+    let fitted = matches!(key, "D_bar" | "t_L" | "omega");
+    if fitted && r.get("converged") == 0.0 {
+        f64::NAN
+    } else {
+        r.get(key)
+    }
+}
+
+/// Ca_eff, or Ca where it is missing.
 fn ca_eff(r: &Row) -> f64 {
     let v = r.get("Ca_eff");
     if v.is_finite() {
@@ -809,7 +830,7 @@ fn per_phi(
                 let scale = if radius { r.get("R") } else { 1.0 };
                 (
                     ca_eff(r),
-                    r.get(key) / scale,
+                    value(r, key) / scale,
                     r.get(&format!("{key}_err")) / scale,
                 )
             });
