@@ -190,12 +190,16 @@ fn min_max(v: impl Iterator<Item = f64>) -> (f64, f64) {
 
 /// Both side views next to each other (yz left, xz right, as in the paper), each `height`
 /// pixels tall over the same frame, with a label under each.
-pub fn render_side_views(surface: &Surface, height: u32) -> Result<(usize, usize, Vec<u8>)> {
+pub fn render_side_views(
+    surface: &Surface,
+    frame: &Frame,
+    height: u32,
+) -> Result<(usize, usize, Vec<u8>)> {
     anyhow::ensure!(
         (16..=8192).contains(&height),
         "the view height must be 16..=8192 pixels, got {height}"
     );
-    let frame = Frame::around(&surface.points, 0.08);
+    let frame = *frame;
     let scale = height as f64 / (frame.hi[2] - frame.lo[2]);
     let views = [View::Yz, View::Xz].map(|v| (v, render_view(surface, v, &frame, scale)));
     let gap = 12usize;
@@ -271,6 +275,47 @@ pub fn write_png(path: &Path, w: usize, h: usize, rgb: &[u8]) -> Result<()> {
         .with_context(|| format!("writing {}", path.display()))
 }
 
+/// Moves each capsule (its points by the `capsule` array) by whole box lengths in x and y so
+/// that its centroid lies in the box: node positions are unwrapped (a capsule keeps a
+/// continuous shape across the periodic boundary), so capsules advected by the shear leave the
+/// box; the picture of a suspension shows them where the periodic box has them.
+pub fn wrap_capsules(s: &mut Surface, size: [f64; 3]) {
+    let Some(ids) = &s.capsule else { return };
+    let mut sums: std::collections::BTreeMap<i64, ([f64; 2], usize)> = Default::default();
+    for (p, &c) in s.points.iter().zip(ids) {
+        let e = sums.entry(c).or_insert(([0.0; 2], 0));
+        e.0[0] += p[0];
+        e.0[1] += p[1];
+        e.1 += 1;
+    }
+    let shift: std::collections::BTreeMap<i64, [f64; 2]> = sums
+        .into_iter()
+        .map(|(c, (sum, n))| {
+            let d = |k: usize| {
+                let centre = sum[k] / n as f64;
+                centre.rem_euclid(size[k]) - centre
+            };
+            (c, [d(0), d(1)])
+        })
+        .collect();
+    for (p, c) in s.points.iter_mut().zip(ids) {
+        p[0] += shift[c][0];
+        p[1] += shift[c][1];
+    }
+}
+
+/// The lattice size of a run folder, from its `config.resolved.toml`.
+fn domain_size(dir: &Path) -> Option<[f64; 3]> {
+    let text = std::fs::read_to_string(dir.join("config.resolved.toml")).ok()?;
+    let t: toml::Table = text.parse().ok()?;
+    let size = t.get("input")?.get("domain")?.get("size")?.as_array()?;
+    let v: Vec<f64> = size
+        .iter()
+        .filter_map(|x| x.as_integer().map(|i| i as f64))
+        .collect();
+    (v.len() == 3 && v.iter().all(|&n| n > 0.0)).then(|| [v[0], v[1], v[2]])
+}
+
 /// The membrane snapshots of a run folder: (step, file), oldest first.
 pub fn snapshots(dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
     let vtk = dir.join("vtk");
@@ -294,7 +339,9 @@ pub fn snapshots(dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
 }
 
 /// `capsflow render DIR`: the side views of the snapshot of `step` (default the newest) into
-/// `out` (default `DIR/membranes_<step>.png`); returns the file written.
+/// `out` (default `DIR/membranes_<step>.png`); returns the file written. One capsule is shown
+/// close up (its bounding box with a margin); several are wrapped into the periodic box
+/// ([`wrap_capsules`]) and shown in the whole box, walls at the top and bottom edges.
 pub fn render_run(
     dir: &Path,
     step: Option<u64>,
@@ -328,13 +375,29 @@ pub fn render_run(
             ),
         },
     };
-    let surface = read_vtp(&path)?;
+    let mut surface = read_vtp(&path)?;
     anyhow::ensure!(
         !surface.triangles.is_empty(),
         "{} holds no triangles",
         path.display()
     );
-    let (w, h, rgb) = render_side_views(&surface, height)?;
+    let capsules = surface.capsule.as_ref().map_or(1, |ids| {
+        let mut u = ids.clone();
+        u.sort();
+        u.dedup();
+        u.len()
+    });
+    let frame = match domain_size(dir) {
+        Some(size) if capsules > 1 => {
+            wrap_capsules(&mut surface, size);
+            Frame {
+                lo: [-0.5, -0.5, -0.5],
+                hi: [size[0] - 0.5, size[1] - 0.5, size[2] - 0.5],
+            }
+        }
+        _ => Frame::around(&surface.points, 0.08),
+    };
+    let (w, h, rgb) = render_side_views(&surface, &frame, height)?;
     let out = out
         .map(PathBuf::from)
         .unwrap_or_else(|| dir.join(format!("membranes_{step:09}.png")));
@@ -370,6 +433,94 @@ mod tests {
         let s = read_vtp(&p).unwrap();
         std::fs::remove_dir_all(&dir).ok();
         s
+    }
+
+    #[test]
+    fn render_run_frames_a_suspension_in_its_box_and_one_capsule_close_up() {
+        let dir = std::env::temp_dir().join(format!("capsflow-render-run-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("vtk")).unwrap();
+        std::fs::write(
+            dir.join("config.resolved.toml"),
+            "[input.domain]\nsize = [40, 20, 20]\n",
+        )
+        .unwrap();
+        let a = ellipsoid(3.0, 3.0, 3.0, [10.0, 10.0, 10.0]);
+        let b = ellipsoid(3.0, 3.0, 3.0, [70.0, 10.0, 10.0]); // drifted one box length on
+        let mut points = a.points.clone();
+        points.extend(&b.points);
+        let off = a.points.len() as u32;
+        let mut tris = a.triangles.clone();
+        tris.extend(b.triangles.iter().map(|t| t.map(|v| v + off)));
+        let ids: Vec<i64> = (0..points.len())
+            .map(|k| (k >= a.points.len()) as i64)
+            .collect();
+        let cap = [crate::io::vtk::Array::I64 {
+            name: "capsule",
+            components: 1,
+            data: &ids,
+        }];
+        write_vtp(
+            &dir.join("vtk/membranes_000000010.vtp"),
+            &points,
+            &tris,
+            &cap,
+            &[],
+        )
+        .unwrap();
+        write_vtp(
+            &dir.join("vtk/membranes_000000005.vtp"),
+            &a.points,
+            &a.triangles,
+            &[],
+            &[],
+        )
+        .unwrap();
+        // The newest (step 10): both capsules in the 40 x 20 x 20 box at 10 px per spacing.
+        let png = render_run(&dir, None, None, 200).unwrap();
+        assert_eq!(png, dir.join("membranes_000000010.png"));
+        let decoder =
+            png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&png).unwrap()));
+        let info = decoder.read_info().unwrap().info().clone();
+        assert_eq!(
+            (info.width, info.height),
+            (3 * 12 + 200 + 400, 200 + 2 * 12 + 28)
+        );
+        // Step 5: one capsule, close up (its 6-wide bounding box + 1 each side fills the height).
+        let out = dir.join("one.png");
+        render_run(&dir, Some(5), Some(&out), 200).unwrap();
+        let decoder =
+            png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&out).unwrap()));
+        let info = decoder.read_info().unwrap().info().clone();
+        assert_eq!(
+            (info.width, info.height),
+            (3 * 12 + 2 * 200, 200 + 2 * 12 + 28)
+        );
+        let e = render_run(&dir, Some(7), None, 200)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("step 7") && e.contains("5, 10"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn capsules_that_left_the_box_are_wrapped_back_whole() {
+        // Capsule 0 straddles x = 0 (centroid at 0.5), capsule 1 has drifted to x = 70 in a
+        // 32-wide box and y = -3 in a 20-wide one.
+        let mut s = Surface {
+            points: vec![
+                [-1.0, 5.0, 5.0],
+                [2.0, 5.0, 5.0],
+                [69.0, -3.0, 5.0],
+                [71.0, -3.0, 5.0],
+            ],
+            triangles: vec![],
+            capsule: Some(vec![0, 0, 1, 1]),
+        };
+        wrap_capsules(&mut s, [32.0, 20.0, 10.0]);
+        assert_eq!(s.points[0], [-1.0, 5.0, 5.0]);
+        assert_eq!(s.points[1], [2.0, 5.0, 5.0]);
+        assert_eq!(s.points[2], [5.0, 17.0, 5.0]);
+        assert_eq!(s.points[3], [7.0, 17.0, 5.0]);
     }
 
     /// Covered area (in lattice units²) and the extents of the covered pixels.
@@ -435,9 +586,9 @@ mod tests {
         let near = ellipsoid(3.0, 3.0, 3.0, [10.0, 5.0, 10.0]);
         let alone = render_view(&near, View::Xz, &frame, 10.0);
         assert_eq!(im.rgb, alone.rgb);
-        let (w, h, rgb) = render_side_views(&s, 200).unwrap();
+        let (w, h, rgb) = render_side_views(&s, &frame, 200).unwrap();
         assert_eq!(rgb.len(), w * h * 3);
         assert!(h > 200 && w > 200);
-        assert!(render_side_views(&s, 3).is_err());
+        assert!(render_side_views(&s, &frame, 3).is_err());
     }
 }
