@@ -42,15 +42,34 @@ fn csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     (header, rows)
 }
 
+/// A scratch folder with `tiny.toml` and the sweep file `s.toml` (base = tiny.toml).
+fn sweep_setup(name: &str, sweep: &str) -> PathBuf {
+    let dir = tmpdir(name);
+    std::fs::write(dir.join("tiny.toml"), TINY).unwrap();
+    std::fs::write(dir.join("s.toml"), format!("base = \"tiny.toml\"\n{sweep}")).unwrap();
+    dir
+}
+
+/// `capsflow run tiny.toml --out FOLDER --set …` on one thread, plus `extra` arguments.
+fn run_tiny(dir: &Path, folder: &Path, sets: &[&str], extra: &[&str]) {
+    let mut cmd = bin();
+    cmd.arg("run")
+        .arg(dir.join("tiny.toml"))
+        .arg("--out")
+        .arg(folder)
+        .args(["--quiet", "--threads", "1"]);
+    for s in sets {
+        cmd.args(["--set", s]);
+    }
+    ok(cmd.args(extra).output().unwrap());
+}
+
 #[test]
 fn sweep_runs_skips_finished_points_and_resumes_interrupted_ones() {
-    let dir = tmpdir("e2e");
-    std::fs::write(dir.join("tiny.toml"), TINY).unwrap();
-    std::fs::write(
-        dir.join("s.toml"),
-        "base = \"tiny.toml\"\n[grid]\n\"capsule.capillary\" = [0.2, 0.3]\n[set]\n\"capsule.boussinesq\" = 1.0\n",
-    )
-    .unwrap();
+    let dir = sweep_setup(
+        "e2e",
+        "[grid]\n\"capsule.capillary\" = [0.2, 0.3]\n[set]\n\"capsule.boussinesq\" = 1.0\n",
+    );
     let out = dir.join("out");
     let point = out.join("capillary=0.2");
     // The same point uninterrupted, for comparison, and interrupted at step 200 of 432 (as a
@@ -60,21 +79,8 @@ fn sweep_runs_skips_finished_points_and_resumes_interrupted_ones() {
         "capsule.capillary=0.2",
         "run.checkpoint_every=1.0",
     ];
-    for (folder, extra) in [(dir.join("reference"), None), (point.clone(), Some("200"))] {
-        let mut cmd = bin();
-        cmd.arg("run")
-            .arg(dir.join("tiny.toml"))
-            .arg("--out")
-            .arg(&folder)
-            .args(["--quiet", "--threads", "1"]);
-        for s in sets {
-            cmd.args(["--set", s]);
-        }
-        if let Some(step) = extra {
-            cmd.args(["--stop-at-step", step]);
-        }
-        ok(cmd.output().unwrap());
-    }
+    run_tiny(&dir, &dir.join("reference"), &sets, &[]);
+    run_tiny(&dir, &point, &sets, &["--stop-at-step", "200"]);
     assert!(!point.join("summary.json").exists());
     let rows_before = std::fs::read_to_string(point.join("capsules.csv"))
         .unwrap()
@@ -440,14 +446,11 @@ fn presets_expand_to_their_grids() {
 /// 128 + 15; the next sweep resumes it to the result of an uninterrupted run.
 #[test]
 fn a_killed_sweep_resumes_its_point() {
-    let dir = tmpdir("kill");
-    std::fs::write(dir.join("tiny.toml"), TINY).unwrap();
     // 12 t* at Ca = 0.4: 10 368 steps, a few seconds; checkpoints every t*.
-    std::fs::write(
-        dir.join("s.toml"),
-        "base = \"tiny.toml\"\n[grid]\n\"capsule.capillary\" = [0.4]\n[set]\n\"run.duration\" = 12.0\n",
-    )
-    .unwrap();
+    let dir = sweep_setup(
+        "kill",
+        "[grid]\n\"capsule.capillary\" = [0.4]\n[set]\n\"run.duration\" = 12.0\n",
+    );
     let out = dir.join("out");
     let point = out.join("capillary=0.4");
     let sweep = || {
@@ -487,21 +490,12 @@ fn a_killed_sweep_resumes_its_point() {
         .unwrap()
         .contains("resuming from"));
     // The same point uninterrupted.
-    ok(bin()
-        .arg("run")
-        .arg(dir.join("tiny.toml"))
-        .arg("--out")
-        .arg(dir.join("reference"))
-        .args(["--quiet", "--threads", "1"])
-        .args([
-            "--set",
-            "run.duration=12.0",
-            "--set",
-            "capsule.capillary=0.4",
-        ])
-        .args(["--set", "run.checkpoint_every=1.0"])
-        .output()
-        .unwrap());
+    let sets = [
+        "run.duration=12.0",
+        "capsule.capillary=0.4",
+        "run.checkpoint_every=1.0",
+    ];
+    run_tiny(&dir, &dir.join("reference"), &sets, &[]);
     assert_eq!(
         std::fs::read_to_string(point.join("capsules.csv")).unwrap(),
         std::fs::read_to_string(dir.join("reference/capsules.csv")).unwrap()
