@@ -29,7 +29,8 @@
 //! refitted, and the rest start afresh. Without `run.checkpoint_every` in the configuration the
 //! sweep sets one ([`DEFAULT_CHECKPOINT_T_STAR`] t*, or a twentieth of `run.steps`) so that an
 //! interrupted point loses little. SIGINT/SIGTERM to the sweep stop launching points and pass
-//! one SIGTERM to each running child, which checkpoints and stops.
+//! one SIGTERM to each running child, which checkpoints and stops. `OUT/sweep.lock` keeps a
+//! second sweep from running into the same folder at the same time.
 
 use crate::io::checkpoint;
 use crate::sim::driver::checkpoint_dir;
@@ -524,6 +525,7 @@ pub fn run_sweep(file: &Path, out: &Path, opts: &SweepOptions) -> Result<SweepRe
         std::fs::copy(file, &record)
             .with_context(|| format!("copying {} into {}", file.display(), out.display()))?;
     }
+    let _lock = lock_output(out)?;
     let signal = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register_usize(sig, std::sync::Arc::clone(&signal), sig as usize)
@@ -645,6 +647,54 @@ pub fn run_sweep(file: &Path, out: &Path, opts: &SweepOptions) -> Result<SweepRe
         report.rows
     ));
     Ok(report)
+}
+
+/// `OUT/sweep.lock` while a sweep runs into OUT (holding its process id), removed when it ends.
+pub struct OutputLock(PathBuf);
+
+impl Drop for OutputLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+/// Takes `out/sweep.lock`: two sweeps into one folder would run the same points at once. A
+/// lock whose process is gone (a killed sweep) is taken over; where `/proc` does not exist the
+/// owner cannot be checked and the lock is taken over too.
+pub fn lock_output(out: &Path) -> Result<OutputLock> {
+    let path = out.join("sweep.lock");
+    for _ in 0..2 {
+        match std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&path)
+        {
+            Ok(mut f) => {
+                use std::io::Write;
+                writeln!(f, "{}", std::process::id())
+                    .with_context(|| format!("writing {}", path.display()))?;
+                return Ok(OutputLock(path));
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                let owner = std::fs::read_to_string(&path)
+                    .ok()
+                    .and_then(|t| t.trim().parse::<u32>().ok());
+                if let Some(pid) = owner {
+                    if Path::new(&format!("/proc/{pid}")).exists() {
+                        bail!(
+                            "another sweep (process {pid}) is running into {}; wait for it to end or stop it                              (its lock is {})",
+                            out.display(),
+                            path.display()
+                        );
+                    }
+                }
+                std::fs::remove_file(&path)
+                    .with_context(|| format!("removing the stale lock {}", path.display()))?;
+            }
+            Err(e) => return Err(e).with_context(|| format!("creating {}", path.display())),
+        }
+    }
+    bail!("cannot take the lock {}", path.display())
 }
 
 /// Each point's log of its child's output (appended to on every launch).
@@ -1022,6 +1072,24 @@ mod tests {
             p[1].point.overrides,
             ["capsule.capillary=0.2", "run.checkpoint_every=1.0"]
         );
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn one_sweep_at_a_time_per_output_folder() {
+        let dir = std::env::temp_dir().join(format!("capsflow-sweep-lock-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let lock = lock_output(&dir).unwrap();
+        let e = lock_output(&dir).err().expect("a second lock").to_string();
+        assert!(
+            e.contains("another sweep") && e.contains(&std::process::id().to_string()),
+            "{e}"
+        );
+        drop(lock);
+        assert!(!dir.join("sweep.lock").exists());
+        // A lock left by a process that is gone is taken over.
+        std::fs::write(dir.join("sweep.lock"), "4294967295\n").unwrap();
+        drop(lock_output(&dir).unwrap());
         std::fs::remove_dir_all(&dir).ok();
     }
 
