@@ -103,10 +103,10 @@ impl CellList {
             };
         }
         let mut n = [1usize; 3];
-        let mut size = [0.0; 3];
+        let mut len = [0.0; 3];
         let mut origin = [0.0; 3];
         for k in 0..3 {
-            let (lo, len) = if bx.periodic[k] {
+            (origin[k], len[k]) = if bx.periodic[k] {
                 (0.0, bx.length[k])
             } else {
                 let lo = members
@@ -120,10 +120,16 @@ impl CellList {
                 (lo, (hi - lo).max(range))
             };
             // Cells of at least δ0: the 27 neighbouring cells hold every partner.
-            n[k] = ((len / range).floor() as usize).max(1);
-            size[k] = len / n[k] as f64;
-            origin[k] = lo;
+            n[k] = ((len[k] / range).floor() as usize).max(1);
         }
+        // No more cells than members (cells only grow, so partners stay within the 27): a
+        // sparse set of candidates in a big box needs no array of millions of empty cells.
+        while n.iter().product::<usize>() > members.len().max(27) {
+            for nk in n.iter_mut() {
+                *nk = (*nk * 4 / 5).max(1);
+            }
+        }
+        let size: [f64; 3] = std::array::from_fn(|k| len[k] / n[k] as f64);
         let cell = |p: &[f64; 3]| -> usize {
             let mut c = [0usize; 3];
             for k in 0..3 {

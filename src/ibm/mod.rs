@@ -136,11 +136,42 @@ const SLAB_PLANES: usize = 4;
 
 /// Spreads nodal forces onto the force field (added to what it holds), in parallel over slabs
 /// of [`SLAB_PLANES`] lattice planes: each slab adds the contributions of the nodes whose
-/// stencils reach it, to its own cells only. Nodes are visited by the plane their stencil
-/// starts in, then in node order, so every cell sums its contributions in an order fixed by the
-/// node positions alone: the result does not depend on the thread count. Nodes must have
-/// passed [`check_inside`].
+/// stencils reach it, to its own cells only. Nodes are copied into buckets by the lattice row
+/// their stencil starts in (in node order within a bucket) and visited bucket by bucket, so every
+/// cell sums its contributions in an order fixed by the node positions alone: the result does
+/// not depend on the thread count. Nodes must have passed [`check_inside`].
 pub fn spread(
+    grid: &Grid,
+    k: KernelKind,
+    positions: &[[f64; 3]],
+    forces: &[[f64; 3]],
+    field: &mut ForceField,
+) {
+    spread_with(
+        &mut SpreadBuffers::default(),
+        grid,
+        k,
+        positions,
+        forces,
+        field,
+    )
+}
+
+/// The node buckets of [`spread`], kept between steps so that a big suspension does not
+/// allocate (and page-fault in) megabytes every step.
+#[derive(Debug, Default)]
+pub struct SpreadBuffers {
+    first: Vec<u32>,
+    /// (position, force) of every node, bucket after bucket (by the lattice row, y + ny z,
+    /// where its stencil starts): the slabs read them in sequence, and consecutive nodes
+    /// write to neighbouring cells, which stay in cache.
+    sorted: Vec<([f64; 3], [f64; 3])>,
+    start: Vec<usize>,
+}
+
+/// [`spread`] with buffers kept by the caller.
+pub fn spread_with(
+    buf: &mut SpreadBuffers,
     grid: &Grid,
     k: KernelKind,
     positions: &[[f64; 3]],
@@ -154,23 +185,37 @@ pub fn spread(
     };
     // Nodes bucketed by the (wrapped) plane their stencil starts in; stable, so in node order
     // within a plane.
-    let first: Vec<u32> = positions
+    let SpreadBuffers {
+        first,
+        sorted,
+        start,
+    } = buf;
+    first.clear();
+    positions
         .par_iter()
-        .map(|p| stencil(p).sz.first.rem_euclid(nz as i64) as u32)
-        .collect();
-    let mut start = vec![0usize; nz + 1];
-    for &z in &first {
-        start[z as usize + 1] += 1;
+        .map(|p| {
+            let s = stencil(p);
+            let y = s.sy.first.rem_euclid(ny as i64) as usize;
+            let z = s.sz.first.rem_euclid(nz as i64) as usize;
+            (y + ny * z) as u32
+        })
+        .collect_into_vec(first);
+    let rows = ny * nz;
+    start.clear();
+    start.resize(rows + 1, 0);
+    for &r in first.iter() {
+        start[r as usize + 1] += 1;
     }
-    for z in 0..nz {
-        start[z + 1] += start[z];
+    for r in 0..rows {
+        start[r + 1] += start[r];
     }
-    let mut fill = start.clone();
-    let mut order = vec![0u32; positions.len()];
-    for (n, &z) in first.iter().enumerate() {
-        order[fill[z as usize]] = n as u32;
+    let mut fill: Vec<usize> = start[..rows].to_vec();
+    sorted.resize(positions.len(), ([0.0; 3], [0.0; 3]));
+    for ((&z, p), f) in first.iter().zip(positions).zip(forces) {
+        sorted[fill[z as usize]] = (*p, *f);
         fill[z as usize] += 1;
     }
+    let (sorted, start) = (&*sorted, &*start);
     let width = k.stencil(0.25).width as i64;
     field.par_slabs(SLAB_PLANES * ny, |row0, slab| {
         let z0 = row0 / ny;
@@ -188,11 +233,9 @@ pub fn spread(
             } else {
                 p as usize
             };
-            for &n in &order[start[plane]..start[plane + 1]] {
-                let n = n as usize;
-                let s = stencil(&positions[n]);
+            for (p, f) in &sorted[start[plane * ny]..start[(plane + 1) * ny]] {
+                let s = stencil(p);
                 let (xs, ys, zs) = grid.wrapped(&s);
-                let f = forces[n];
                 for c in 0..s.sz.width {
                     let z = zs[c];
                     if z < z0 || z >= z1 {

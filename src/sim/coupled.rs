@@ -47,6 +47,7 @@ pub struct Coupled {
     pub contact_forces: Vec<[f64; 3]>,
     /// What the last contact pass found.
     pub contact_stats: ContactStats,
+    spread_buffers: ibm::SpreadBuffers,
 }
 
 impl Coupled {
@@ -87,6 +88,7 @@ impl Coupled {
             owner,
             contact_forces: vec![[0.0; 3]; n],
             contact_stats: ContactStats::default(),
+            spread_buffers: ibm::SpreadBuffers::default(),
         }
     }
 
@@ -136,7 +138,8 @@ impl Coupled {
         let t1 = Instant::now();
         let field = self.fluid.force_field();
         field.clear();
-        ibm::spread(
+        ibm::spread_with(
+            &mut self.spread_buffers,
             &self.grid,
             self.kernel,
             self.capsules.positions(),
