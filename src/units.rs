@@ -14,17 +14,27 @@ use serde::Serialize;
 /// up at Bq = 10 after 15 t*, and ≥ 0.42 μ blew up at Bq = 50.
 pub const MAXWELL_STABILITY_CAP: f64 = 0.15;
 
+/// The cap when capsules can touch (more than one capsule), E_M ≤ 0.03 μ: membranes pressed
+/// together by the contact force see the spring's stiffness from both sides. Measured on the
+/// quick setup (R = 5, Re = 0.05, φ = 0.3 fcc, Ca = 0.8, Bq = 10), the run blew up at the first
+/// collisions (strain ≈ 1) with E_M = 0.15 μ (volume error −5.7 % at step 3000); with
+/// E_M = 0.075 μ it survived 2.5 t* with a volume error of 2.6 %, with 0.0375 μ of 1.6e-3. The
+/// paper's dense case (φ = 0.4, Ca = 1, Bq = 50, 85 capsules) blew up at 0.87 t* with 0.15 μ and
+/// ran 2 t* with 0.03 μ (volume error 3.1e-3).
+pub const MAXWELL_CONTACT_CAP: f64 = 0.03;
+
 /// Target t_M γ̇ of the automatic Maxwell modulus: the branch acts as the dashpot μ_m when its
 /// relaxation is fast against the membrane's deformation cycle 1/γ̇ (study: D changes by
 /// 0.1 % from t_M γ̇ = 0.2 to 0.1).
 pub const MAXWELL_TARGET_TM_SHEAR: f64 = 0.05;
 
 /// E_M/k_S chosen when `capsule.maxwell_modulus` is omitted: the stiffest spring within the
-/// stability cap, and no stiffer than needed for t_M γ̇ = 0.05:
-/// E_M = min(μ_m γ̇ / 0.05, 0.15 μ). With it the Maxwell branch is converged whenever the cap
-/// allows (t_M γ̇ ≤ 0.1 is reported as converged; above, the run warns).
-pub fn auto_maxwell_modulus(mu: f64, mu_m: f64, shear_rate: f64, k_s: f64) -> f64 {
-    let e = (mu_m * shear_rate / MAXWELL_TARGET_TM_SHEAR).min(MAXWELL_STABILITY_CAP * mu);
+/// stability cap (`cap` μ: [`MAXWELL_STABILITY_CAP`] for one capsule, [`MAXWELL_CONTACT_CAP`]
+/// for several), and no stiffer than needed for t_M γ̇ = 0.05: E_M = min(μ_m γ̇ / 0.05, cap μ).
+/// With it the Maxwell branch is converged whenever the cap allows (t_M γ̇ ≤ 0.1 is reported as
+/// converged; above, the run warns).
+pub fn auto_maxwell_modulus(mu: f64, mu_m: f64, shear_rate: f64, k_s: f64, cap: f64) -> f64 {
+    let e = (mu_m * shear_rate / MAXWELL_TARGET_TM_SHEAR).min(cap * mu);
     if e > 0.0 && k_s > 0.0 {
         e / k_s
     } else {
@@ -83,6 +93,9 @@ pub struct CapsuleDerived {
     /// Maxwell spring E_M (and E_M/k_S) and relaxation time t_M = μ_m/E_M (steps).
     pub e_m: f64,
     pub maxwell_modulus: f64,
+    /// The stability cap of E_M/μ that applies ([`MAXWELL_STABILITY_CAP`] for one capsule,
+    /// [`MAXWELL_CONTACT_CAP`] for several).
+    pub maxwell_cap: f64,
     pub t_m: f64,
     /// t_M γ̇: the Maxwell branch is a converged dashpot for t_M γ̇ ≲ 0.1.
     pub t_m_shear: f64,
@@ -107,9 +120,15 @@ impl Derived {
                 0.0
             };
             let mu_m = cap.boussinesq * mu * cap.radius;
+            let many = c.suspension.is_some() || cap.centres.len() > 1;
+            let maxwell_cap = if many {
+                MAXWELL_CONTACT_CAP
+            } else {
+                MAXWELL_STABILITY_CAP
+            };
             let ratio = cap
                 .maxwell_modulus
-                .unwrap_or_else(|| auto_maxwell_modulus(mu, mu_m, g, k_s));
+                .unwrap_or_else(|| auto_maxwell_modulus(mu, mu_m, g, k_s, maxwell_cap));
             let e_m = ratio * k_s;
             CapsuleDerived {
                 radius: cap.radius,
@@ -118,6 +137,7 @@ impl Derived {
                 mu_m,
                 e_m,
                 maxwell_modulus: ratio,
+                maxwell_cap,
                 t_m: if e_m > 0.0 { mu_m / e_m } else { 0.0 },
                 t_m_shear: if e_m > 0.0 { mu_m / e_m * g } else { 0.0 },
                 k_v: cap.volume_modulus * k_s / cap.radius,

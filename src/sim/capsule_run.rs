@@ -460,19 +460,25 @@ fn warn_maxwell(d: &Derived) {
         if cd.mu_m > 0.0 && cd.t_m_shear > 0.1 {
             eprintln!(
                 "warning: membrane viscosity: t_M·γ̇ = {:.2} (E_M/k_S = {:.1}); the standard linear solid is a converged \
-                 dashpot only for t_M·γ̇ ≲ 0.1, and a stiffer E_M than {:.2e} (0.15 μ) risks instability here. Lower the \
+                 dashpot only for t_M·γ̇ ≲ 0.1, and a stiffer E_M than {:.2e} ({} μ{}) risks instability here. Lower the \
                  Reynolds number or raise R (both lower k_S in lattice units) to simulate this Bq accurately.",
                 cd.t_m_shear,
                 cd.maxwell_modulus,
-                crate::units::MAXWELL_STABILITY_CAP * d.dynamic_viscosity
+                cd.maxwell_cap * d.dynamic_viscosity,
+                cd.maxwell_cap,
+                if cd.maxwell_cap < crate::units::MAXWELL_STABILITY_CAP {
+                    ", the cap for capsules that touch"
+                } else {
+                    ""
+                }
             );
         }
-        if cd.e_m > 2.0 * crate::units::MAXWELL_STABILITY_CAP * d.dynamic_viscosity && cd.mu_m > 0.0
-        {
+        if cd.e_m > 2.0 * cd.maxwell_cap * d.dynamic_viscosity && cd.mu_m > 0.0 {
             eprintln!(
-                "warning: E_M = {:.2e} exceeds twice the stability cap 0.15 μ = {:.2e}; the run may blow up",
+                "warning: E_M = {:.2e} exceeds twice the stability cap {} μ = {:.2e}; the run may blow up",
                 cd.e_m,
-                crate::units::MAXWELL_STABILITY_CAP * d.dynamic_viscosity
+                cd.maxwell_cap,
+                cd.maxwell_cap * d.dynamic_viscosity
             );
         }
     }
