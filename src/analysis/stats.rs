@@ -54,38 +54,18 @@ pub fn capsule_average(values: &[f64]) -> Result<Average, StatsError> {
 /// Mean of `values` over the last fifth of the time span of `times` (see the module doc).
 /// Times may be in any order.
 pub fn steady_value(times: &[f64], values: &[f64]) -> Result<f64, StatsError> {
-    if times.len() != values.len() {
-        return Err(StatsError::LengthMismatch {
-            times: times.len(),
-            values: values.len(),
-        });
-    }
-    if times.is_empty() {
-        return Err(StatsError::Empty);
-    }
-    check_finite(times)?;
-    check_finite(values)?;
-    let t_first = times.iter().copied().fold(f64::INFINITY, f64::min);
-    let t_last = times.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let t_start = t_last - STEADY_FRACTION * (t_last - t_first);
-    let (sum, count) = times
-        .iter()
-        .zip(values)
-        .filter(|(&t, _)| t >= t_start)
-        .fold((0.0, 0usize), |(s, c), (_, &v)| (s + v, c + 1));
-    // count ≥ 1: the sample at t_last always qualifies.
-    Ok(sum / count as f64)
+    let window = late_window(times, values, STEADY_FRACTION)?;
+    // Non-empty: the sample at t_last always qualifies.
+    Ok(window.iter().map(|w| w.1).sum::<f64>() / window.len() as f64)
 }
 
-/// Number of consecutive blocks whose means give the error bar of [`steady_average`].
-pub const STEADY_BLOCKS: usize = 5;
-
-/// Mean of `values` over the samples with t ≥ t_last − fraction·(t_last − t_first), with the
-/// error of that time mean from block averaging (Flyvbjerg & Petersen 1989): the window is cut
-/// into [`STEADY_BLOCKS`] consecutive blocks of equal sample count and err = std/√B of the block
-/// means, which is honest for correlated samples as long as a block outlasts the correlation
-/// time. Fewer samples than blocks: err = 0 (no estimate). Times may be in any order.
-pub fn steady_average(times: &[f64], values: &[f64], fraction: f64) -> Result<Average, StatsError> {
+/// The samples (t, value), in the given order, with t ≥ t_last − fraction·(t_last − t_first),
+/// after checking lengths and finiteness.
+fn late_window(
+    times: &[f64],
+    values: &[f64],
+    fraction: f64,
+) -> Result<Vec<(f64, f64)>, StatsError> {
     if times.len() != values.len() {
         return Err(StatsError::LengthMismatch {
             times: times.len(),
@@ -100,12 +80,24 @@ pub fn steady_average(times: &[f64], values: &[f64], fraction: f64) -> Result<Av
     let t_first = times.iter().copied().fold(f64::INFINITY, f64::min);
     let t_last = times.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let t_start = t_last - fraction * (t_last - t_first);
-    let mut window: Vec<(f64, f64)> = times
+    Ok(times
         .iter()
         .zip(values)
         .filter(|(&t, _)| t >= t_start)
         .map(|(&t, &v)| (t, v))
-        .collect();
+        .collect())
+}
+
+/// Number of consecutive blocks whose means give the error bar of [`steady_average`].
+pub const STEADY_BLOCKS: usize = 5;
+
+/// Mean of `values` over the samples with t ≥ t_last − fraction·(t_last − t_first), with the
+/// error of that time mean from block averaging (Flyvbjerg & Petersen 1989): the window is cut
+/// into [`STEADY_BLOCKS`] consecutive blocks of equal sample count and err = std/√B of the block
+/// means, which is honest for correlated samples as long as a block outlasts the correlation
+/// time. Fewer samples than blocks: err = 0 (no estimate). Times may be in any order.
+pub fn steady_average(times: &[f64], values: &[f64], fraction: f64) -> Result<Average, StatsError> {
+    let mut window = late_window(times, values, fraction)?;
     window.sort_by(|a, b| a.0.total_cmp(&b.0));
     let n = window.len();
     let mean = window.iter().map(|w| w.1).sum::<f64>() / n as f64;
