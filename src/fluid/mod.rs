@@ -131,10 +131,15 @@ impl<S: Storage> Fluid<S> {
     /// step, DESIGN.md §2).
     #[inline]
     pub fn step_velocity(&self, idx: usize) -> [f64; 3] {
+        self.step_velocity_in_row(idx / self.nx, idx % self.nx)
+    }
+
+    /// [`Self::step_velocity`] of cell x of row `row` (= y + ny z).
+    #[inline]
+    pub fn step_velocity_in_row(&self, row: usize, x: usize) -> [f64; 3] {
+        let idx = row * self.nx + x;
         match &self.step_u {
-            Some(u) if self.step_u_at == self.steps && self.force.row_active(idx / self.nx) => {
-                u[idx]
-            }
+            Some(u) if self.step_u_at == self.steps && self.force.row_active(row) => u[idx],
             _ => self.velocity(idx),
         }
     }

@@ -68,8 +68,9 @@ impl Grid {
         })
     }
 
-    /// Calls `f(cell, weight)` for every lattice cell of the stencil.
-    #[inline]
+    /// Calls `f(cell, weight)` for every lattice cell of the stencil (the serial reference of
+    /// the tests).
+    #[cfg(test)]
     fn for_each(&self, s: &Stencil3, mut f: impl FnMut(usize, f64)) {
         let [nx, ny, _] = self.size;
         let (xs, ys, zs) = self.wrapped(s);
@@ -263,19 +264,41 @@ pub fn interpolate(
     velocity: impl Fn(usize) -> [f64; 3] + Sync,
     out: &mut [[f64; 3]],
 ) {
+    let nx = grid.size[0];
+    interpolate_rows(grid, k, positions, |row, x| velocity(row * nx + x), out)
+}
+
+/// [`interpolate`] with the velocity looked up by lattice row (y + ny z) and x, so that a
+/// per-row property (the force field's row mask) is found once per stencil row.
+pub fn interpolate_rows(
+    grid: &Grid,
+    k: KernelKind,
+    positions: &[[f64; 3]],
+    velocity: impl Fn(usize, usize) -> [f64; 3] + Sync,
+    out: &mut [[f64; 3]],
+) {
+    let ny = grid.size[1];
     out.par_iter_mut()
         .zip(positions.par_iter())
         .for_each(|(u, p)| {
             let s = grid
                 .stencil(k, *p)
                 .expect("node outside the fluid: call check_inside first");
+            let (xs, ys, zs) = grid.wrapped(&s);
             let mut acc = [0.0; 3];
-            grid.for_each(&s, |cell, w| {
-                let v = velocity(cell);
-                acc[0] += w * v[0];
-                acc[1] += w * v[1];
-                acc[2] += w * v[2];
-            });
+            for c in 0..s.sz.width {
+                for b in 0..s.sy.width {
+                    let wyz = s.sy.weights[b] * s.sz.weights[c];
+                    let row = ys[b] + ny * zs[c];
+                    for a in 0..s.sx.width {
+                        let w = s.sx.weights[a] * wyz;
+                        let v = velocity(row, xs[a]);
+                        acc[0] += w * v[0];
+                        acc[1] += w * v[1];
+                        acc[2] += w * v[2];
+                    }
+                }
+            }
             *u = acc;
         });
 }

@@ -104,7 +104,13 @@ impl<S: Storage> FluidSolver for Fluid<S> {
         positions: &[[f64; 3]],
         out: &mut [[f64; 3]],
     ) {
-        ibm::interpolate(grid, k, positions, |c| self.step_velocity(c), out)
+        ibm::interpolate_rows(
+            grid,
+            k,
+            positions,
+            |row, x| self.step_velocity_in_row(row, x),
+            out,
+        )
     }
 }
 
