@@ -15,6 +15,7 @@
 //! with that note, so every figure file exists after `plot` and says why it is empty. Against
 //! Ca_eff, a run without Ca_eff (no μ_r) is placed at its Ca, and the axis label says so.
 
+use crate::io::csv::Table;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -983,40 +984,9 @@ fn read_average_fit(path: &Path) -> Option<(f64, f64, f64)> {
     ))
 }
 
-/// A numeric CSV with its header.
-struct Table {
-    header: Vec<String>,
-    rows: Vec<Vec<f64>>,
-}
-
-impl Table {
-    fn get(&self, row: &[f64], name: &str) -> Option<f64> {
-        let k = self.header.iter().position(|h| h == name)?;
-        row.get(k).copied()
-    }
-    fn column(&self, name: &str) -> Option<Vec<f64>> {
-        let k = self.header.iter().position(|h| h == name)?;
-        Some(
-            self.rows
-                .iter()
-                .map(|r| r.get(k).copied().unwrap_or(f64::NAN))
-                .collect(),
-        )
-    }
-}
-
+/// A run's numeric CSV, or None when it is missing or damaged (the figure notes the gap).
 fn read_table(path: &Path) -> Option<Table> {
-    let text = std::fs::read_to_string(path).ok()?;
-    let mut lines = text.lines();
-    let header = lines.next()?.split(',').map(String::from).collect();
-    let rows = lines
-        .map(|l| {
-            l.split(',')
-                .map(|c| c.parse().unwrap_or(f64::NAN))
-                .collect()
-        })
-        .collect();
-    Some(Table { header, rows })
+    Table::read(path).ok()
 }
 
 fn fig05(d: &Data, singles: &[&Row]) -> Figure {

@@ -107,6 +107,65 @@ impl CsvWriter {
     }
 }
 
+/// A numeric CSV as [`CsvWriter`] writes it: a header and rows of numbers.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Table {
+    pub header: Vec<String>,
+    pub rows: Vec<Vec<f64>>,
+}
+
+impl Table {
+    /// Reads `path`; a row that is not numeric or has the wrong number of fields is an error
+    /// naming the file and the row.
+    pub fn read(path: &Path) -> anyhow::Result<Self> {
+        use anyhow::{bail, Context};
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let mut lines = text.lines();
+        let header: Vec<String> = lines
+            .next()
+            .with_context(|| format!("{}: empty", path.display()))?
+            .split(',')
+            .map(String::from)
+            .collect();
+        let mut rows = Vec::new();
+        for (n, line) in lines.enumerate() {
+            let v: Vec<f64> = line
+                .split(',')
+                .map(str::parse::<f64>)
+                .collect::<Result<_, _>>()
+                .with_context(|| format!("{}: row {} is not numeric", path.display(), n + 2))?;
+            if v.len() != header.len() {
+                bail!(
+                    "{}: row {} has {} fields, expected {}",
+                    path.display(),
+                    n + 2,
+                    v.len(),
+                    header.len()
+                );
+            }
+            rows.push(v);
+        }
+        Ok(Self { header, rows })
+    }
+
+    /// Position of column `name`.
+    pub fn index(&self, name: &str) -> Option<usize> {
+        self.header.iter().position(|h| h == name)
+    }
+
+    /// The values of column `name`.
+    pub fn column(&self, name: &str) -> Option<Vec<f64>> {
+        let k = self.index(name)?;
+        Some(self.rows.iter().map(|r| r[k]).collect())
+    }
+
+    /// The value of column `name` in `row`.
+    pub fn get(&self, row: &[f64], name: &str) -> Option<f64> {
+        row.get(self.index(name)?).copied()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -5,7 +5,7 @@
 use crate::analysis::{self, capsule_average, steady_value, Average};
 use crate::config::{BoundaryZ, Law, Loaded, MeshSpec};
 use crate::io::checkpoint::Checkpoint;
-use crate::io::csv::CsvWriter;
+use crate::io::csv::{CsvWriter, Table};
 use crate::io::vtk::{self, Array};
 use crate::membrane::{mesh_io, Capsules, LawKind, MembraneParams, Mesh};
 use crate::shape::Shape;
@@ -493,38 +493,18 @@ pub struct CapsuleSeries {
 
 /// Reads `capsules.csv` into per-capsule series.
 pub fn read_capsules_csv(path: &Path) -> Result<CapsuleSeries> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<String> = lines
-        .next()
-        .context("empty capsules.csv")?
-        .split(',')
-        .map(String::from)
-        .collect();
-    let col = |name: &str| header.iter().position(|h| h == name);
+    let table = Table::read(path)?;
     let (ti, ci) = (
-        col("time").context("no time column")?,
-        col("capsule").context("no capsule column")?,
+        table.index("time").context("no time column")?,
+        table.index("capsule").context("no capsule column")?,
     );
     let mut times: Vec<Vec<f64>> = Vec::new();
     let mut columns: Vec<Vec<Vec<f64>>> = Vec::new();
-    for (n, line) in lines.enumerate() {
-        let v: Result<Vec<f64>, _> = line.split(',').map(str::parse::<f64>).collect();
-        let v = v.with_context(|| format!("{}: row {} is not numeric", path.display(), n + 2))?;
-        if v.len() != header.len() {
-            bail!(
-                "{}: row {} has {} fields, expected {}",
-                path.display(),
-                n + 2,
-                v.len(),
-                header.len()
-            );
-        }
+    for v in &table.rows {
         let c = v[ci] as usize;
         while times.len() <= c {
             times.push(Vec::new());
-            columns.push(vec![Vec::new(); header.len()]);
+            columns.push(vec![Vec::new(); table.header.len()]);
         }
         times[c].push(v[ti]);
         for (k, x) in v.iter().enumerate() {
@@ -537,7 +517,7 @@ pub fn read_capsules_csv(path: &Path) -> Result<CapsuleSeries> {
     Ok(CapsuleSeries {
         times,
         columns,
-        header,
+        header: table.header,
     })
 }
 

@@ -16,6 +16,7 @@
 use crate::analysis::{steady_average, Average, STEADY_FRACTION};
 use crate::config::{BoundaryZ, Loaded, Packing};
 use crate::contact::min_distance;
+use crate::io::csv::Table;
 use crate::membrane::Mesh;
 use crate::placement::{self, PlacementError, Region};
 use crate::shape::Shape;
@@ -210,44 +211,15 @@ pub fn row(
 /// viscous share Σ^v_xz/Σ^p_xz, and the stress parts.
 pub fn steady_summary(dir: &Path, capillary: f64) -> Result<serde_json::Value> {
     let path = dir.join("suspension.csv");
-    let text =
-        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines
-        .next()
-        .context("empty suspension.csv")?
-        .split(',')
-        .collect();
-    let mut cols: Vec<Vec<f64>> = vec![Vec::new(); header.len()];
-    for (i, line) in lines.enumerate() {
-        let v: Vec<f64> = line
-            .split(',')
-            .map(str::parse::<f64>)
-            .collect::<Result<_, _>>()
-            .with_context(|| format!("{}: row {} is not numeric", path.display(), i + 2))?;
-        if v.len() != header.len() {
-            bail!(
-                "{}: row {} has {} fields, expected {}",
-                path.display(),
-                i + 2,
-                v.len(),
-                header.len()
-            );
-        }
-        for (c, x) in cols.iter_mut().zip(v) {
-            c.push(x);
-        }
-    }
-    let col = |name: &str| -> Result<&Vec<f64>> {
-        let k = header
-            .iter()
-            .position(|h| *h == name)
-            .with_context(|| format!("{}: no column {name}", path.display()))?;
-        Ok(&cols[k])
+    let table = Table::read(&path)?;
+    let col = |name: &str| -> Result<Vec<f64>> {
+        table
+            .column(name)
+            .with_context(|| format!("{}: no column {name}", path.display()))
     };
     let times = col("time")?;
     let steady = |name: &str| -> Result<Average> {
-        steady_average(times, col(name)?, STEADY_FRACTION)
+        steady_average(&times, &col(name)?, STEADY_FRACTION)
             .with_context(|| format!("steady value of {name} in {}", path.display()))
     };
     let mu_r = steady("mu_r_stresslet")?;
