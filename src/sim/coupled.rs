@@ -210,13 +210,6 @@ pub struct Stresslets {
     pub contact: Sym6,
 }
 
-impl Stresslets {
-    /// elastic + viscous + contact.
-    pub fn total(&self) -> Sym6 {
-        std::array::from_fn(|k| self.elastic[k] + self.viscous[k] + self.contact[k])
-    }
-}
-
 /// −Σ_i (x_i − x_c) ⊗ f_i, symmetrised, as [xx, yy, zz, xy, xz, yz].
 pub fn stresslet(x: &[[f64; 3]], f: &[[f64; 3]], centroid: [f64; 3]) -> Sym6 {
     let mut s = [[0.0; 3]; 3];
