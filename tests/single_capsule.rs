@@ -1,15 +1,10 @@
 //! The single-capsule experiment end to end through the binary: thread independence and the
 //! effect of membrane viscosity.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
 
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("capsflow-single-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+use common::{run, summary, tmpdir};
+use std::path::Path;
 
 /// A small capsule setup: 24³, R = 4 (720 faces), Re = 0.1 (t* = 192 steps at Ca = 0.2).
 const SMALL: &str = r#"
@@ -28,36 +23,11 @@ output_every = 0.1
 vtk_every = 2.0
 "#;
 
-fn run(dir: &Path, name: &str, extra: &[&str]) -> PathBuf {
-    let cfg = dir.join("c.toml");
-    std::fs::write(&cfg, SMALL).unwrap();
-    let out = dir.join(name);
-    let o = Command::new(env!("CARGO_BIN_EXE_capsflow"))
-        .arg("run")
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&out)
-        .arg("--quiet")
-        .args(extra)
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "run failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    out
-}
-
-fn summary(dir: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
-}
-
 #[test]
 fn one_and_two_threads_give_identical_capsule_series() {
-    let dir = tmpdir("threads");
-    let a = run(&dir, "t1", &["--threads", "1"]);
-    let b = run(&dir, "t2", &["--threads", "2"]);
+    let dir = tmpdir("single", "threads");
+    let a = run(&dir, "t1", SMALL, &["--threads", "1"]);
+    let b = run(&dir, "t2", SMALL, &["--threads", "2"]);
     for f in ["capsules.csv", "fluid.csv"] {
         let (x, y) = (
             std::fs::read(a.join(f)).unwrap(),
@@ -112,13 +82,14 @@ fn steady(dir: &Path, key: &str) -> f64 {
 /// Bq = 0 to 10 to 50, and the Bq = 50 run stays stable for 20 t*.
 #[test]
 fn membrane_viscosity_lowers_deformation_and_inclination() {
-    let dir = tmpdir("bq");
+    let dir = tmpdir("single", "bq");
     let mut d = Vec::new();
     let mut theta = Vec::new();
     for bq in ["0.0", "10.0", "50.0"] {
         let out = run(
             &dir,
             &format!("bq{bq}"),
+            SMALL,
             &[
                 "--set",
                 &format!("capsule.boussinesq={bq}"),

@@ -3,17 +3,13 @@
 //! and a dense suspension kept apart by the contact forces.
 
 use capsflow::config;
+use capsflow::io::csv::Table;
 use capsflow::sim::capsule_run;
 use capsflow::units::Derived;
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
 
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("capsflow-susp-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+use common::{run, summary, tmpdir};
+use std::path::Path;
 
 /// A small dense box: 36³ between walls, R = 4 capsules (720 faces), Re = 0.1
 /// (t* = 192 steps at Ca = 0.2).
@@ -36,43 +32,13 @@ duration = 1.0
 output_every = 0.1
 "#;
 
-fn run(dir: &Path, name: &str, text: &str, extra: &[&str]) -> PathBuf {
-    let cfg = dir.join(format!("{name}.toml"));
-    std::fs::write(&cfg, text).unwrap();
-    let out = dir.join(name);
-    let o = Command::new(env!("CARGO_BIN_EXE_capsflow"))
-        .arg("run")
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&out)
-        .arg("--quiet")
-        .args(extra)
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "run failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    out
-}
-
-fn summary(dir: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
-}
-
 /// Columns of a CSV by name.
 fn csv(path: &Path) -> std::collections::HashMap<String, Vec<f64>> {
-    let text = std::fs::read_to_string(path).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();
-    let mut cols = vec![Vec::new(); header.len()];
-    for l in lines {
-        for (c, v) in cols.iter_mut().zip(l.split(',')) {
-            c.push(v.parse::<f64>().unwrap());
-        }
-    }
-    header.into_iter().zip(cols).collect()
+    let t = Table::read(path).unwrap();
+    t.header
+        .iter()
+        .map(|h| (h.clone(), t.column(h).unwrap()))
+        .collect()
 }
 
 fn centres(text: &str, sets: &[&str]) -> Result<Vec<[f64; 3]>, String> {
@@ -148,7 +114,7 @@ fn placement_reaches_phi_keeps_the_gap_and_repeats_with_the_seed() {
 /// 2.99 at R = 8, 52³, i.e. R_h − R = 0.53, 0.53, 0.49 Δx).
 #[test]
 fn stresslet_viscosity_equals_wall_viscosity_and_einstein() {
-    let dir = tmpdir("einstein");
+    let dir = tmpdir("susp", "einstein");
     let text = r#"
 [domain]
 size = [32, 32, 32]
@@ -194,7 +160,7 @@ output_every = 1.0
 /// normal stress difference is positive (Ca = 0.2, quick setup).
 #[test]
 fn elongated_capsules_give_positive_particle_stress() {
-    let dir = tmpdir("elongated");
+    let dir = tmpdir("susp", "elongated");
     let text = DENSE.replace(
         "[suspension]\nvolume_fraction = 0.25\npacking = \"fcc\"\nseed = 3\n",
         "",
@@ -217,7 +183,7 @@ fn elongated_capsules_give_positive_particle_stress() {
 /// the particle stress (with a viscous part) and both relative viscosities are written.
 #[test]
 fn dense_suspension_is_thread_independent_and_stays_apart() {
-    let dir = tmpdir("dense");
+    let dir = tmpdir("susp", "dense");
     let sets = [
         "--set",
         "capsule.capillary=1.0",
@@ -280,7 +246,7 @@ fn dense_suspension_is_thread_independent_and_stays_apart() {
 #[test]
 #[ignore]
 fn dense_viscous_suspension_survives_ten_capillary_times() {
-    let dir = tmpdir("phi04");
+    let dir = tmpdir("susp", "phi04");
     let text = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/dense_small.toml"),
     )
