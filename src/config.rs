@@ -163,6 +163,10 @@ pub struct Capsule {
     /// k_V in units of k_S/R.
     #[serde(default = "default_volume")]
     pub volume_modulus: f64,
+    /// Helfrich bending modulus κ in units of k_S R² (0, the default and the paper's: no
+    /// bending resistance; [`crate::membrane::bending`]).
+    #[serde(default)]
+    pub bending: f64,
     /// Capsule centres; default one capsule at the box centre.
     #[serde(default)]
     pub centres: Vec<[f64; 3]>,
@@ -233,6 +237,30 @@ pub struct Ibm {
     pub kernel: KernelKind,
 }
 
+/// `[contact]`: the capsule–capsule and capsule–wall repulsion (DESIGN.md §3; the paper's
+/// §2.2.4): φ_ij = ε̄ [(1/d)² − (1/δ0)²] d̂ for d < δ0.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Contact {
+    /// Interaction range δ0 in Δx (the paper: 1).
+    #[serde(default = "default_one")]
+    pub range: f64,
+    /// Strength ε̄ in units of k_S (the paper, after Aouane et al. 2021: 100/3).
+    #[serde(default = "default_contact_strength")]
+    pub strength: f64,
+}
+fn default_contact_strength() -> f64 {
+    100.0 / 3.0
+}
+impl Default for Contact {
+    fn default() -> Self {
+        Contact {
+            range: 1.0,
+            strength: default_contact_strength(),
+        }
+    }
+}
+
 /// The whole configuration.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -246,6 +274,8 @@ pub struct Config {
     pub suspension: Option<Suspension>,
     #[serde(default)]
     pub ibm: Ibm,
+    #[serde(default)]
+    pub contact: Contact,
     /// `[stability]`: limits of the instability checks ([`crate::sim::stability::Limits`]).
     #[serde(default)]
     pub stability: crate::sim::stability::Limits,
@@ -551,6 +581,15 @@ fn validate(l: &Loaded) -> Result<(), ConfigError> {
                 format!("must be ≥ 0, got {}", cap.volume_modulus),
             );
         }
+        if !non_negative(cap.bending) {
+            return err(
+                "capsule.bending",
+                format!(
+                    "κ/(k_S R²) must be ≥ 0 (0: no bending resistance, as in the paper), got {}",
+                    cap.bending
+                ),
+            );
+        }
         if let MeshSpec::Icosphere(n) = cap.mesh {
             if !(1..=MAX_SUBDIVISIONS).contains(&n) {
                 return err(
@@ -608,6 +647,24 @@ fn validate(l: &Loaded) -> Result<(), ConfigError> {
                 format!("must be a surface gap ≥ 0 in lattice units, got {}", s.gap),
             );
         }
+    }
+    if !(c.contact.range.is_finite() && c.contact.range > 0.0 && c.contact.range <= 2.0) {
+        return err(
+            "contact.range",
+            format!(
+                "must be in (0, 2] lattice spacings (the paper: 1), got {}",
+                c.contact.range
+            ),
+        );
+    }
+    if !(c.contact.strength.is_finite() && c.contact.strength >= 0.0) {
+        return err(
+            "contact.strength",
+            format!(
+                "must be ε̄/k_S ≥ 0 (the paper: 100/3; 0 switches contact off), got {}",
+                c.contact.strength
+            ),
+        );
     }
     if let Err((key, msg)) = c.stability.check() {
         return err(&format!("stability.{key}"), msg);
@@ -708,6 +765,18 @@ mod tests {
         let bad = BASE.replace("steps = 100", "steps = 100\nduration = 3.0");
         let e = parse(&bad, "t.toml", &[]).unwrap_err().0;
         assert!(e.contains("exactly one"), "{e}");
+
+        for (set, key, says) in [
+            ("contact.range=0", "contact.range", "(0, 2]"),
+            ("contact.range=2.5", "contact.range", "(0, 2]"),
+            ("contact.strength=-1", "contact.strength", "≥ 0"),
+        ] {
+            let e = parse(BASE, "t.toml", &[set.into()]).unwrap_err().0;
+            assert!(e.contains(key) && e.contains(says), "{set}: {e}");
+        }
+        let l = parse(BASE, "t.toml", &["contact.strength=10".into()]).unwrap();
+        assert_eq!(l.config.contact.strength, 10.0);
+        assert_eq!(l.config.contact.range, 1.0);
     }
 
     /// Random edits of valid configurations (bytes replaced, inserted, deleted; lines

@@ -3,7 +3,7 @@
 //! Lattice units: Δx = Δt = 1, ρ0 = 1, c_s² = 1/3. ν = (τ − ½)/3, μ = ρ0 ν. Walls at
 //! z = −½ and z = Nz − ½, gap H = Nz, wall speeds ±U_w with U_w = γ̇H/2 (top wall +x).
 //! Capsules: k_S = μγ̇R/Ca (Krüger's Skalak modulus, = 3 G_s of Barthès-Biesel), k_α = C k_S,
-//! μ_m = Bq μ R, E_M = (E_M/k_S) k_S, k_V = (k_V R/k_S) k_S/R; capillary time t* = Rμ/k_S = Ca/γ̇.
+//! μ_m = Bq μ R, κ = (κ/k_S R²) k_S R², E_M = (E_M/k_S) k_S, k_V = (k_V R/k_S) k_S/R; capillary time t* = Rμ/k_S = Ca/γ̇.
 
 use crate::config::Config;
 use serde::Serialize;
@@ -101,6 +101,8 @@ pub struct CapsuleDerived {
     pub t_m_shear: f64,
     /// Volume modulus k_V.
     pub k_v: f64,
+    /// Helfrich bending modulus κ = bending · k_S R².
+    pub kappa: f64,
     /// Capillary time t* = Rμ/k_S in steps.
     pub t_star: f64,
 }
@@ -141,6 +143,7 @@ impl Derived {
                 t_m: if e_m > 0.0 { mu_m / e_m } else { 0.0 },
                 t_m_shear: if e_m > 0.0 { mu_m / e_m * g } else { 0.0 },
                 k_v: cap.volume_modulus * k_s / cap.radius,
+                kappa: cap.bending * k_s * cap.radius * cap.radius,
                 t_star: if k_s > 0.0 {
                     cap.radius * mu / k_s
                 } else {

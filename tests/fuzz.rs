@@ -18,7 +18,7 @@ const CAPSULE: &str = "[domain]\nsize = [24, 24, 24]\nprecision = \"f32\"\n[flow
 [capsule]\nradius = 4.0\nmesh = 6\ncapillary = 0.2\nboussinesq = 1.0\ncentres = [[11.5, 11.5, 11.5]]\n\
 [run]\nduration = 2.0\noutput_every = 0.1\ncheckpoint_every = 0.5\n[stability]\nmax_mach = 0.2\n";
 
-const KEYS: [&str; 22] = [
+const KEYS: [&str; 25] = [
     "domain.size",
     "domain.tau",
     "domain.boundary_z",
@@ -38,7 +38,10 @@ const KEYS: [&str; 22] = [
     "capsule.capillary",
     "capsule.boussinesq",
     "capsule.maxwell_modulus",
+    "capsule.bending",
     "capsule.centres",
+    "contact.range",
+    "contact.strength",
     "ibm.kernel",
     "stability.density_band",
 ];

@@ -71,16 +71,17 @@ fn params_for(law: LawKind) -> MembraneParams {
 }
 
 /// φ_i = −∂W/∂x_i by central differences, every component of every node, both laws, with and
-/// without the volume and area penalties.
+/// without the volume, area and bending terms.
 #[test]
 fn membrane_elastic_forces_match_finite_differences() {
     for law in [LawKind::Skalak, LawKind::NeoHookean] {
-        for (k_v, k_area) in [(0.0, 0.0), (0.4, 0.3)] {
+        for (k_v, k_area, kappa) in [(0.0, 0.0, 0.0), (0.4, 0.3, 0.0), (0.4, 0.0, 0.05)] {
             let (m, x) = perturbed_sphere(3, 2.0, [3.0, -1.0, 0.5], 0.04, 7);
             let reference = Reference::new(&m.vertices, &m.faces);
             let p = MembraneParams {
                 k_v,
                 k_area,
+                kappa,
                 ..params_for(law)
             };
             let model = Model::new(&p);
@@ -101,7 +102,10 @@ fn membrane_elastic_forces_match_finite_differences() {
                     worst = worst.max((fd - f[i][d]).abs() / fmax);
                 }
             }
-            assert!(worst < 1e-6, "{law:?} k_v {k_v}: relative error {worst:e}");
+            assert!(
+                worst < 1e-6,
+                "{law:?} k_v {k_v} κ {kappa}: relative error {worst:e}"
+            );
         }
     }
 }
@@ -111,6 +115,7 @@ fn membrane_elastic_net_force_torque_zero_and_rest_state() {
     for law in [LawKind::Skalak, LawKind::NeoHookean] {
         let p = MembraneParams {
             k_v: 0.5,
+            kappa: 0.3,
             ..params_for(law)
         };
         let model = Model::new(&p);

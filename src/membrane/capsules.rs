@@ -34,6 +34,7 @@
 //! assert!(shape.deformation < 1e-12);
 //! ```
 
+use super::bending::{add_bending_forces, bending_energy, dihedral_modulus};
 use super::law::{
     cauchy_green, deformation_gradient, pk1, pk1_to_nodal_forces, ElasticLaw, Law, LawResponse,
 };
@@ -81,6 +82,10 @@ pub struct MembraneParams {
     pub k_v: f64,
     /// Global-area modulus k_A (0, the default: off).
     pub k_area: f64,
+    /// Helfrich bending modulus κ (energy units; 0, the default and the paper's: none),
+    /// through the dihedral-angle model of [`super::bending`].
+    #[serde(default)]
+    pub kappa: f64,
 }
 
 impl MembraneParams {
@@ -94,6 +99,7 @@ impl MembraneParams {
             e_m: None,
             k_v: 0.0,
             k_area: 0.0,
+            kappa: 0.0,
         }
     }
     /// Neo-Hookean membrane, no viscosity, no penalties.
@@ -114,6 +120,7 @@ impl MembraneParams {
             ("mu_m", self.mu_m),
             ("k_v", self.k_v),
             ("k_area", self.k_area),
+            ("kappa", self.kappa),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(bad(name, v));
@@ -169,6 +176,8 @@ pub struct Model {
     pub k_v: f64,
     /// Global-area modulus k_A.
     pub k_area: f64,
+    /// Dihedral modulus k_b = 2√3 κ ([`super::bending`]); 0: no bending.
+    pub k_b: f64,
 }
 
 impl Model {
@@ -189,6 +198,7 @@ impl Model {
             },
             k_v: p.k_v,
             k_area: p.k_area,
+            k_b: dihedral_modulus(p.kappa),
         }
     }
 }
@@ -224,12 +234,15 @@ pub struct CapsuleStats {
     pub volume_energy: f64,
     /// Area-penalty energy W_A.
     pub area_energy: f64,
+    /// Bending energy W_B (dihedral model).
+    #[serde(default)]
+    pub bending_energy: f64,
 }
 
 impl CapsuleStats {
     /// W_elastic + W_V + W_A (the potential whose negative gradient the elastic forces are).
     pub fn total_energy(&self) -> f64 {
-        self.elastic_energy + self.volume_energy + self.area_energy
+        self.elastic_energy + self.volume_energy + self.area_energy + self.bending_energy
     }
 }
 
@@ -475,12 +488,18 @@ fn capsule_pass<L: ElasticLaw + ?Sized, const VISC: bool, const VOL: bool>(
     } else {
         0.0
     };
+    let bending_energy = if model.k_b != 0.0 {
+        add_bending_forces(model.k_b, &reference.hinges, x, elastic)
+    } else {
+        0.0
+    };
     CapsuleStats {
         volume,
         area,
         elastic_energy: w,
         volume_energy,
         area_energy,
+        bending_energy,
     }
 }
 
@@ -584,7 +603,12 @@ pub fn capsule_energy(
     } else {
         0.0
     };
-    w + wv + wa
+    let wb = if model.k_b != 0.0 {
+        bending_energy(model.k_b, &reference.hinges, x)
+    } else {
+        0.0
+    };
+    w + wv + wa + wb
 }
 
 /// Per-face output fields of one capsule (see [`FaceField`]).

@@ -15,6 +15,7 @@
 //! * [`tensor`]: the small 2×2 / 3×2 tensors used per face.
 
 pub mod bench;
+pub mod bending;
 pub mod capsules;
 pub mod law;
 pub mod maxwell_viscosity;

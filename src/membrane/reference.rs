@@ -10,6 +10,7 @@
 //! Charrier et al. 1989). The deformation gradient of the face is then
 //! F = Σ_i x_i ⊗ ∇₀N_i (3×2), which maps reference edge vectors to current ones.
 
+use super::bending::{hinges, Hinge};
 use super::mesh::{corners, volume_of};
 use super::tensor::{cross, dot, norm3, scale3, sub3, Lanes, LANES};
 use serde::{Deserialize, Serialize};
@@ -46,6 +47,10 @@ pub struct Reference {
     pub volume0: f64,
     /// Total reference area A0 = Σ_f A0_f.
     pub area0: f64,
+    /// The hinges (interior edges with their opposite vertices) and their reference dihedral
+    /// angles θ⁰, for the bending energy ([`super::bending`]).
+    #[serde(default)]
+    pub hinges: Vec<Hinge>,
     /// `faces` regrouped by `LANES` consecutive faces (full groups only), the layout the force
     /// loop reads; derived data, rebuilt by [`Reference::new`] and [`Reference::rebuild_lanes`].
     #[serde(skip)]
@@ -89,6 +94,7 @@ impl Reference {
             faces: faces_ref,
             volume0: volume_of(x, faces),
             area0,
+            hinges: hinges(x, faces),
             lanes: Vec::new(),
         };
         r.rebuild_lanes();

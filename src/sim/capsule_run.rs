@@ -75,6 +75,7 @@ pub fn membrane_params(l: &Loaded, d: &Derived) -> Result<MembraneParams> {
         e_m: Some(cd.e_m),
         k_v: cd.k_v,
         k_area: 0.0,
+        kappa: cd.kappa,
     })
 }
 
@@ -133,7 +134,12 @@ pub fn build(l: &Loaded, d: &Derived, base: &Path) -> Result<Coupled> {
     }
     let fluid = build_fluid(l, d);
     let periodic_z = c.domain.boundary_z == BoundaryZ::Periodic;
-    Ok(Coupled::new(fluid, capsules, c.ibm.kernel, periodic_z))
+    let mut sys = Coupled::new(fluid, capsules, c.ibm.kernel, periodic_z);
+    sys.contact = crate::contact::ContactParams {
+        range: c.contact.range,
+        strength: c.contact.strength * sys.capsules.params().k_s,
+    };
+    Ok(sys)
 }
 
 /// One output row per capsule (stresslets in lattice units).
