@@ -119,3 +119,45 @@ fn membrane_viscosity_lowers_deformation_and_inclination() {
         "θ does not drop with Bq: {theta:?}"
     );
 }
+
+/// Bending resistance stiffens the membrane against curvature changes: at Ca = 0.2 the steady
+/// deformation falls monotonically with κ/(k_S R²) from 0 to 0.005 to 0.05 (measured: D = 0.363,
+/// 0.355, 0.298; a bending energy of 4πκD² against an elastic one of order k_S R² D² makes
+/// κ/(k_S R²) = 0.05 a 10–20 % stiffening), and κ = bending·k_S R² is resolved.
+#[test]
+fn bending_lowers_deformation() {
+    let dir = tmpdir("single", "bend");
+    let mut d = Vec::new();
+    for b in ["0.0", "0.005", "0.05"] {
+        let out = run(
+            &dir,
+            &format!("b{b}"),
+            SMALL,
+            &[
+                "--set",
+                &format!("capsule.bending={b}"),
+                "--set",
+                "run.duration=6.0",
+                "--set",
+                "run.vtk_every=0",
+            ],
+        );
+        d.push(steady(&out, "D"));
+        let resolved = std::fs::read_to_string(out.join("config.resolved.toml")).unwrap();
+        assert!(
+            resolved.contains("kappa ="),
+            "κ not in config.resolved.toml"
+        );
+    }
+    eprintln!("D(κ = 0, 0.005, 0.05) = {d:?}");
+    assert!(d[0] > d[1] && d[1] > d[2], "D does not drop with κ: {d:?}");
+    // A small κ is a small correction; a ten times larger one is not.
+    assert!(
+        (d[0] - d[1]) / d[0] < 0.05,
+        "κ = 0.005 changes D by > 5 %: {d:?}"
+    );
+    assert!(
+        (d[0] - d[2]) / d[0] > 0.05,
+        "κ = 0.05 hardly changes D: {d:?}"
+    );
+}
