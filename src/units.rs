@@ -14,13 +14,17 @@ use serde::Serialize;
 /// up at Bq = 10 after 15 t*, and ≥ 0.42 μ blew up at Bq = 50.
 pub const MAXWELL_STABILITY_CAP: f64 = 0.15;
 
-/// The cap when capsules can touch (more than one capsule), E_M ≤ 0.03 μ: membranes pressed
-/// together by the contact force see the spring's stiffness from both sides. Measured on the
-/// quick setup (R = 5, Re = 0.05, φ = 0.3 fcc, Ca = 0.8, Bq = 10), the run blew up at the first
-/// collisions (strain ≈ 1) with E_M = 0.15 μ (volume error −5.7 % at step 3000); with
-/// E_M = 0.075 μ it survived 2.5 t* with a volume error of 2.6 %, with 0.0375 μ of 1.6e-3. The
-/// paper's dense case (φ = 0.4, Ca = 1, Bq = 50, 85 capsules) blew up at 0.87 t* with 0.15 μ and
-/// ran 2 t* with 0.03 μ (volume error 3.1e-3).
+/// The cap when capsules can touch (more than one capsule), E_M ≤ 0.03 μ. In a dense
+/// suspension the membranes develop a node-scale, mostly in-plane oscillation that the kernel
+/// barely damps when the mesh is finer than the lattice (edge 0.75 Δx at R = 5 with 1280
+/// faces). Measured on the quick setup (R = 5, Re = 0.05, τ = 1, fcc): φ = 0.3, Ca = 0.8,
+/// Bq = 10 blew up at the first collisions (strain ≈ 1) with E_M = 0.15 μ and survived
+/// 2.5 t* with 0.0375 μ. φ = 0.4, Ca = 1, Bq = 50 with the two-point kernel: 0.15 μ blew up
+/// at 0.85 t* (the node-scale part of the node velocities grew 3.4× every 120 steps from
+/// step 1200 on), 0.03 μ ran 3 t*; with the 3-point kernel and k_V = 500 k_S/R: 0.15 μ blew up
+/// at 4.4 t*, 0.075 μ at 8.3 t*, 0.03 μ ran 10 t* (volume error ≤ 0.26 %). An elastic
+/// membrane of the same stiffness (k_S = 0.15 μ, Bq = 0) blows up the same way, so it is not
+/// the Maxwell branch as such; bending resistance does not help (the mode is in-plane).
 pub const MAXWELL_CONTACT_CAP: f64 = 0.03;
 
 /// Target t_M γ̇ of the automatic Maxwell modulus: the branch acts as the dashpot μ_m when its

@@ -243,6 +243,15 @@ fn dense_suspension_is_thread_independent_and_stays_apart() {
 /// The stress test, at the reduced size of `examples/dense_small.toml` (85 capsules of
 /// R = 5 at φ = 0.4 in 48³): Ca = 1, Bq = 50 for 10 t* without an overlap, NaN or a volume
 /// error above 0.5 %. About 30 000 coupled steps: tens of minutes on two cores.
+///
+/// What it takes (measurements in `src/units.rs` and docs/reproduce.md): the 3-point kernel,
+/// whose wider support damps the node-scale membrane oscillation that the two-point kernel
+/// lets grow in dense suspensions (with it the run stops at 3 t*), with the automatic Maxwell
+/// spring of capsules that touch, 0.03 μ (E_M = 18 k_S, t_M γ̇ = 2.8: a viscoelastic rather
+/// than a converged viscous membrane at this Re); and a volume modulus above the default: the
+/// IB membrane is porous, and capsules squeezed by their neighbours lose volume steadily
+/// (k_V = 500 k_S/R here). Measured 2026-12-15: min gap 0.90, max volume error 0.26 %,
+/// μ_r = 3.200 ± 0.028 (stresslets) and 3.227 ± 0.031 (walls), Σv/Σp = 0.89.
 #[test]
 #[ignore]
 fn dense_viscous_suspension_survives_ten_capillary_times() {
@@ -260,6 +269,10 @@ fn dense_viscous_suspension_survives_ten_capillary_times() {
             "capsule.capillary=1.0",
             "--set",
             "capsule.boussinesq=50",
+            "--set",
+            "ibm.kernel=\"peskin3\"",
+            "--set",
+            "capsule.volume_modulus=500",
             "--set",
             "run.duration=10",
             "--set",
