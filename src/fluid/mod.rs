@@ -2,13 +2,20 @@
 //! by half-way bounce-back walls moving tangentially (Ladd 1994), or periodic in z.
 //! DESIGN.md §2; the paper's §2.1.
 //!
-//! **Scheme.** Two lattices, *pull* streaming fused with the collision: for every cell the 19
-//! post-collision populations of the neighbours x − c_i are gathered into a row buffer (this is
-//! where the periodic wrap and the wall links are resolved, so the collision loop has no
-//! per-cell branch), collided with the cell's force density, and stored at the cell. The arrays
-//! therefore always hold *post-collision* populations f*, which is what bounce-back needs: a
-//! population pulled from beyond a wall is the opposite population f*_ī of the same cell,
-//! f_i(x, t+1) = f*_ī(x, t) + 6 w_i ρ0 (c_i·u_w).
+//! **Scheme.** Two streaming patterns ([`Streaming`]), fused with the collision and giving the
+//! same numbers (bitwise, see `tests.rs`):
+//!
+//! * *Two lattices, pull* (the default): for every cell the 19 post-collision populations of the
+//!   neighbours x − c_i are gathered (this is where the periodic wrap and the wall links are
+//!   resolved, so the collision loop has no per-cell branch), collided with the cell's force
+//!   density, and stored at the cell in the second lattice. The arrays always hold
+//!   *post-collision* populations f*, which is what bounce-back needs: a population pulled from
+//!   beyond a wall is the opposite population f*_ī of the same cell,
+//!   f_i(x, t+1) = f*_ī(x, t) + 6 w_i ρ0 (c_i·u_w).
+//! * *AA pattern* (Bailey, Myre, Walsh, Lilja & Saar 2009, "Accelerating lattice Boltzmann fluid
+//!   flow simulations using graphics processors", ICPP'09), in place in one lattice; see
+//!   [`aa`] for the two alternating steps and how walls, observables and checkpoints see the
+//!   canonical f* whatever the parity.
 //!
 //! **Velocity.** The physical velocity of a step, u = (Σ c_i f_i + F/2)/ρ with the pre-collision
 //! f, equals (Σ c_i f*_i − F/2)/ρ because the Guo collision adds exactly F to the momentum;
@@ -22,6 +29,7 @@
 // Lane-wise loops over fixed-size arrays read best with an index.
 #![allow(clippy::needless_range_loop)]
 
+pub mod aa;
 pub mod force;
 pub mod storage;
 
@@ -48,8 +56,38 @@ pub struct WallExchange {
     pub top: [f64; 3],
 }
 
+/// How the populations move from one step to the next. Both give the same results; they differ
+/// in memory (two lattices or one) and in the traffic per cell and step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Streaming {
+    /// Pull from a second lattice (written with streaming stores where the CPU has them).
+    #[default]
+    TwoLattice,
+    /// The AA pattern in place in one lattice ([`aa`]).
+    Aa,
+}
+
+impl Streaming {
+    /// The name used in configurations and reports (`"two-lattice"`, `"aa"`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Streaming::TwoLattice => "two-lattice",
+            Streaming::Aa => "aa",
+        }
+    }
+}
+
 /// Lanes of the collision loop: 8 f64 fill one AVX-512 register.
 const LANES: usize = 8;
+
+/// What one step's kernels read and write ([`Fluid::step`]): pull from `f` into `g` (two
+/// lattices), or one of the two AA steps in place ([`aa`]).
+const PULL: u8 = 0;
+/// AA step from the canonical layout: pull from the neighbours, push back to them, swapped.
+const AA_NEIGHBOUR: u8 = 1;
+/// AA step from the swapped layout: read and write the cell's own slots only.
+const AA_LOCAL: u8 = 2;
 
 /// The lattice-Boltzmann fluid with populations stored as `S`.
 pub struct Fluid<S: Storage> {
@@ -64,7 +102,12 @@ pub struct Fluid<S: Storage> {
     tau: f64,
     omega: f64,
     boundary: ZBoundary,
+    streaming: Streaming,
+    /// AA only: the populations are in the swapped layout (after an odd number of AA steps
+    /// since the last canonical state, [`aa`]); always false for two lattices.
+    swapped: bool,
     f: AlignedBuf<S>,
+    /// The second lattice (empty for the AA pattern).
     g: AlignedBuf<S>,
     /// The force density applied in the next step (and kept after it, for [`Fluid::velocity`]).
     pub force: ForceField,
@@ -85,8 +128,19 @@ unsafe impl<S> Send for SharedMut<S> {}
 unsafe impl<S> Sync for SharedMut<S> {}
 
 impl<S: Storage> Fluid<S> {
-    /// A fluid at rest (ρ = 1, u = 0) on an nx × ny × nz lattice with relaxation time τ.
+    /// A fluid at rest (ρ = 1, u = 0) on an nx × ny × nz lattice with relaxation time τ,
+    /// streamed with two lattices.
     pub fn new(size: [usize; 3], tau: f64, boundary: ZBoundary) -> Self {
+        Self::with_streaming(size, tau, boundary, Streaming::TwoLattice)
+    }
+
+    /// [`Self::new`] with the given streaming pattern.
+    pub fn with_streaming(
+        size: [usize; 3],
+        tau: f64,
+        boundary: ZBoundary,
+        streaming: Streaming,
+    ) -> Self {
         let [nx, ny, nz] = size;
         assert!(nx > 0 && ny > 0 && nz > 0, "lattice size must be positive");
         assert!(tau > 0.5, "tau must exceed 1/2");
@@ -107,8 +161,13 @@ impl<S: Storage> Fluid<S> {
             tau,
             omega: 1.0 / tau,
             boundary,
+            streaming,
+            swapped: false,
             f: AlignedBuf::new(Q * stride),
-            g: AlignedBuf::new(Q * stride),
+            g: AlignedBuf::new(match streaming {
+                Streaming::TwoLattice => Q * stride,
+                Streaming::Aa => 0,
+            }),
             force: ForceField::new(nx, ny, nz),
             steps: 0,
             wall: WallExchange::default(),
@@ -156,6 +215,9 @@ impl<S: Storage> Fluid<S> {
     pub fn boundary(&self) -> ZBoundary {
         self.boundary
     }
+    pub fn streaming(&self) -> Streaming {
+        self.streaming
+    }
     /// Steps taken since construction (or since the state was restored).
     pub fn steps(&self) -> u64 {
         self.steps
@@ -178,22 +240,37 @@ impl<S: Storage> Fluid<S> {
         row * self.pitch + (idx - row * self.nx)
     }
 
-    /// Shifted post-collision populations of one cell.
+    /// Shifted post-collision populations of one cell (the canonical f*, whatever the AA
+    /// parity).
     #[inline]
     pub fn populations(&self, idx: usize) -> [f64; Q] {
-        let m = self.mem(idx);
         let mut f = [0.0; Q];
-        for (i, v) in f.iter_mut().enumerate() {
-            *v = self.f[i * self.stride + m].load();
+        if self.swapped {
+            let slots = self.slots(idx);
+            for (v, &s) in f.iter_mut().zip(&slots) {
+                *v = self.f[s].load();
+            }
+        } else {
+            let m = self.mem(idx);
+            for (i, v) in f.iter_mut().enumerate() {
+                *v = self.f[i * self.stride + m].load();
+            }
         }
         f
     }
 
     /// Overwrites the shifted post-collision populations of one cell.
     pub fn set_populations(&mut self, idx: usize, f: &[f64; Q]) {
-        let m = self.mem(idx);
-        for (i, v) in f.iter().enumerate() {
-            self.f[i * self.stride + m] = S::store(*v);
+        if self.swapped {
+            let slots = self.slots(idx);
+            for (v, &s) in f.iter().zip(&slots) {
+                self.f[s] = S::store(*v);
+            }
+        } else {
+            let m = self.mem(idx);
+            for (i, v) in f.iter().enumerate() {
+                self.f[i * self.stride + m] = S::store(*v);
+            }
         }
         self.step_u_at = u64::MAX;
     }
@@ -229,6 +306,8 @@ impl<S: Storage> Fluid<S> {
     /// Sets every cell to rest, ρ = 1, u = 0.
     pub fn init_rest(&mut self) {
         self.f.fill(S::default());
+        self.swapped = false;
+        self.step_u_at = u64::MAX;
     }
 
     /// Density and physical velocity of a cell: ρ = Σ f*, ρu = Σ c f* − F/2 (see module doc).
@@ -258,9 +337,43 @@ impl<S: Storage> Fluid<S> {
         (1024 / self.nx).clamp(1, self.ny)
     }
 
-    /// One time step: stream (pull) and collide with the current force field, walls included.
+    /// One time step: stream and collide with the current force field, walls included
+    /// (pull from the second lattice, or the next of the two AA steps).
     pub fn step(&mut self) {
-        let dst = SharedMut(self.g.as_mut_ptr());
+        match (self.streaming, self.swapped) {
+            (Streaming::TwoLattice, _) => {
+                self.step_kind::<PULL>();
+                std::mem::swap(&mut self.f, &mut self.g);
+            }
+            (Streaming::Aa, false) => {
+                self.step_kind::<AA_NEIGHBOUR>();
+                self.swapped = true;
+            }
+            (Streaming::Aa, true) => {
+                self.step_kind::<AA_LOCAL>();
+                self.swapped = false;
+            }
+        }
+        self.steps += 1;
+        if self.step_u.is_some() {
+            self.step_u_at = self.steps;
+        }
+    }
+
+    /// The parallel sweep of one step of kind `KIND` over blocks of rows: wall planes and
+    /// narrow boxes through the row-block gather ([`Self::update_block`]), the other rows
+    /// through the vector kernel ([`Self::update_row_direct`]). Which cells take which path
+    /// depends only on the geometry, so every streaming pattern does the same arithmetic.
+    fn step_kind<const KIND: u8>(&mut self) {
+        // Reads from `src`, writes through `dst`; the same array for the AA steps, which
+        // therefore never touch `self.f` through a reference during the sweep.
+        let (src, dst) = if KIND == PULL {
+            (self.f.as_ptr(), SharedMut(self.g.as_mut_ptr()))
+        } else {
+            let p = self.f.as_mut_ptr();
+            (p as *const S, SharedMut(p))
+        };
+        let src = SharedMut(src as *mut S);
         let vel = self.step_u.as_mut().map(|u| SharedMut(u.as_mut_ptr()));
         let this = &*self;
         let rows = this.rows_per_block();
@@ -274,16 +387,21 @@ impl<S: Storage> Fluid<S> {
                     let y0 = (task % per_plane) * rows;
                     let y1 = (y0 + rows).min(this.ny);
                     let mut ex = WallExchange::default();
-                    // SAFETY: each block of rows is written by exactly one task.
+                    // (The whole wrapper is captured, not its raw-pointer field.)
+                    let src = { src }.0 as *const S;
+                    // SAFETY: each task reads and writes only the slots of its own rows: in
+                    // `g` for two lattices; for the AA steps the slots the cells of these
+                    // rows read are exactly the ones they write ([`aa`]), whole cache lines
+                    // of each (array, row) pair.
                     unsafe {
                         if this.plane_touches_wall(z) || this.nx < 2 * LANES {
-                            this.update_block(y0, y1, z, scratch, dst, vel, &mut ex);
+                            this.update_block::<KIND>(y0, y1, z, scratch, src, dst, vel, &mut ex);
                         } else {
                             for y in y0..y1 {
                                 if this.force.row_active(y + this.ny * z) {
-                                    this.update_row_direct::<true>(y, z, dst, vel);
+                                    this.update_row_direct::<true, KIND>(y, z, src, dst, vel);
                                 } else {
-                                    this.update_row_direct::<false>(y, z, dst, None);
+                                    this.update_row_direct::<false, KIND>(y, z, src, dst, None);
                                 }
                             }
                         }
@@ -301,11 +419,6 @@ impl<S: Storage> Fluid<S> {
             }
         }
         self.wall = wall;
-        std::mem::swap(&mut self.f, &mut self.g);
-        self.steps += 1;
-        if self.step_u.is_some() {
-            self.step_u_at = self.steps;
-        }
     }
 
     /// Does plane z have links through a wall?
@@ -314,16 +427,27 @@ impl<S: Storage> Fluid<S> {
     }
 
     /// The fused kernel for a row without wall links: LANES cells at a time, the 19 arriving
-    /// populations loaded straight from the neighbours' rows, collided in registers and stored.
-    /// Only the first block and the block holding x = nx − 1 (periodic wrap in x; lanes past
-    /// the row's end repeat its last cell) gather lane by lane.
+    /// populations loaded straight from their slots, collided in registers and stored.
+    ///
+    /// * `PULL`: loaded from the neighbours' rows of `src` (one unaligned vector load per
+    ///   direction), stored at the cell in `dst` (aligned, streaming stores where available).
+    /// * `AA_NEIGHBOUR`: loaded as for `PULL`, and f*_i stored back where the opposite
+    ///   direction was loaded from, at x + c_i (one unaligned vector store per direction).
+    /// * `AA_LOCAL`: loaded from the cell's own slots of the opposite directions, stored in its
+    ///   own slots (aligned vector loads and stores, no neighbour).
+    ///
+    /// Blocks that need the periodic wrap in x (the first and the one holding x = nx − 1;
+    /// `AA_LOCAL`: only a block with padding lanes) gather (and for `AA_NEIGHBOUR` scatter)
+    /// lane by lane; lanes past the row's end repeat its last cell and are stored only into
+    /// the row's padding, which nothing reads.
     ///
     /// # Safety
     /// As [`Self::update_block`]; the row must not touch a wall and nx ≥ 2·LANES.
-    unsafe fn update_row_direct<const FORCED: bool>(
+    unsafe fn update_row_direct<const FORCED: bool, const KIND: u8>(
         &self,
         y: usize,
         z: usize,
+        src: *const S,
         dst: SharedMut<S>,
         vel: Option<SharedMut<[f64; 3]>>,
     ) {
@@ -332,34 +456,59 @@ impl<S: Storage> Fluid<S> {
         let (nx, ny, nz, pitch) = (self.nx, self.ny, self.nz, self.pitch);
         let base = pitch * (y + ny * z);
         let fbase = nx * (y + ny * z);
-        let f = self.f.as_ptr();
-        let src: [*const S; Q] = std::array::from_fn(|i| {
-            let ys = (y + ny).wrapping_add_signed(-(C[i][1] as isize)) % ny;
-            let zs = (z + nz).wrapping_add_signed(-(C[i][2] as isize)) % nz;
-            f.add(i * self.stride + pitch * (ys + ny * zs))
+        // Memory row of the neighbour (y + dy, z + dz), periodic.
+        let row = |dy: i32, dz: i32| {
+            let ys = (y + ny).wrapping_add_signed(dy as isize) % ny;
+            let zs = (z + nz).wrapping_add_signed(dz as isize) % nz;
+            pitch * (ys + ny * zs)
+        };
+        let inp: [*const S; Q] = std::array::from_fn(|i| {
+            if KIND == AA_LOCAL {
+                src.add(OPP[i] * self.stride + base)
+            } else {
+                src.add(i * self.stride + row(-C[i][1], -C[i][2]))
+            }
         });
-        let out: [*mut S; Q] = std::array::from_fn(|i| dst.0.add(i * self.stride + base));
+        let out: [*mut S; Q] = std::array::from_fn(|i| {
+            if KIND == AA_NEIGHBOUR {
+                dst.0.add(OPP[i] * self.stride + row(C[i][1], C[i][2]))
+            } else {
+                dst.0.add(i * self.stride + base)
+            }
+        });
         let force = self.force.f.as_ptr().add(fbase);
         let omega = self.omega;
         let blocks = pitch / l_;
         // Streaming stores need aligned whole cache lines: every array starts 64-byte aligned,
         // `stride` and `pitch` are whole lines, so every block is one aligned line.
-        let aligned = S::STREAMING_STORES && (out[0] as usize).is_multiple_of(64);
+        let aligned = KIND == PULL && S::STREAMING_STORES && (out[0] as usize).is_multiple_of(64);
         for b in 0..blocks {
             let x0 = b * l_;
             let mut fl = [V::<S>::splat(0.0); Q];
-            let edge = b == 0 || x0 + l_ >= nx;
+            let edge = if KIND == AA_LOCAL {
+                x0 + l_ > nx
+            } else {
+                b == 0 || x0 + l_ >= nx
+            };
             if edge {
                 crate::for_each_q!(I, {
                     fl[I] = V::<S>::gather(|l| {
                         let x = (x0 + l).min(nx - 1);
-                        *src[I].add(wrap_x(x, C[I][0], nx))
+                        if KIND == AA_LOCAL {
+                            *inp[I].add(x)
+                        } else {
+                            *inp[I].add(wrap_x(x, C[I][0], nx))
+                        }
                     });
+                });
+            } else if KIND == AA_LOCAL {
+                crate::for_each_q!(I, {
+                    fl[I] = V::<S>::load(inp[I].add(x0));
                 });
             } else {
                 crate::for_each_q!(I, {
                     // One unaligned vector load per direction.
-                    fl[I] = V::<S>::load(src[I].offset(x0 as isize - C[I][0] as isize));
+                    fl[I] = V::<S>::load(inp[I].offset(x0 as isize - C[I][0] as isize));
                 });
             }
             if FORCED {
@@ -378,7 +527,20 @@ impl<S: Storage> Fluid<S> {
             } else {
                 lattice::collide_bgk(&mut fl, omega);
             }
-            if aligned {
+            if KIND == AA_NEIGHBOUR {
+                if edge {
+                    // Only the row's own cells, each to (x + c_x) mod nx.
+                    crate::for_each_q!(I, {
+                        for l in 0..l_.min(nx - x0) {
+                            *out[I].add(wrap_x(x0 + l, -C[I][0], nx)) = S::store(fl[I].lane(l));
+                        }
+                    });
+                } else {
+                    crate::for_each_q!(I, {
+                        fl[I].store(out[I].offset(x0 as isize + C[I][0] as isize));
+                    });
+                }
+            } else if aligned {
                 crate::for_each_q!(I, {
                     fl[I].stream(out[I].add(x0));
                 });
@@ -391,19 +553,24 @@ impl<S: Storage> Fluid<S> {
     }
 
     /// Gathers the populations arriving at rows y0..y1 of plane z into `scratch`
-    /// (direction-major, f64), collides them and writes them to `dst`.
+    /// (direction-major, f64), collides them and writes them through `dst`, for the step kind
+    /// `KIND` (see [`Self::update_row_direct`]). A population arriving through a wall is the
+    /// opposite post-collision population of the same cell plus Ladd's term; it sits in the
+    /// cell's own slot of that opposite direction in every layout, and in the AA steps the
+    /// population leaving into the wall is stored there again ([`aa`]).
     ///
     /// # Safety
-    /// `dst` must point to a population array of this fluid's layout, and no other thread may
-    /// write these rows concurrently.
+    /// `src` and `dst` must point to population arrays of this fluid's layout (the same one
+    /// for the AA kinds), and no other thread may access the slots of these rows concurrently.
     // The kernel's whole context (rows, buffers, outputs) in one call on the hot path.
     #[allow(clippy::too_many_arguments)]
-    unsafe fn update_block(
+    unsafe fn update_block<const KIND: u8>(
         &self,
         y0: usize,
         y1: usize,
         z: usize,
         scratch: &mut [f64],
+        src: *const S,
         dst: SharedMut<S>,
         vel: Option<SharedMut<[f64; 3]>>,
         ex: &mut WallExchange,
@@ -413,20 +580,18 @@ impl<S: Storage> Fluid<S> {
         let fbase = nx * (y0 + ny * z);
         let len = nx * (y1 - y0);
         let mem_row = |y: usize, z: usize| pitch * (y + ny * z);
+        // Row `m` of direction array i, as a slice (read only while no store is under way).
+        let read =
+            |i: usize, m: usize| std::slice::from_raw_parts(src.add(i * self.stride + m), nx);
         for i in 0..Q {
             let out = &mut scratch[i * len..(i + 1) * len];
             let zs = z as isize - C[i][2] as isize;
-            let wall = match self.boundary {
-                ZBoundary::Walls { bottom, .. } if zs < 0 => Some(bottom),
-                ZBoundary::Walls { top, .. } if zs >= nz as isize => Some(top),
-                _ => None,
-            };
-            if let Some(uw) = wall {
+            if let Some(uw) = self.wall_of(zs) {
                 // Half-way bounce-back with Ladd's moving-wall term.
                 let ladd = 6.0 * W[i] * (CF[i][0] * uw[0] + CF[i][1] * uw[1] + CF[i][2] * uw[2]);
                 let mut sum = 0.0;
                 for y in y0..y1 {
-                    let src = &self.f[OPP[i] * self.stride + mem_row(y, z)..][..nx];
+                    let src = read(OPP[i], mem_row(y, z));
                     for (o, s) in out[(y - y0) * nx..][..nx].iter_mut().zip(src) {
                         let fo = s.load();
                         *o = fo + ladd;
@@ -441,10 +606,16 @@ impl<S: Storage> Fluid<S> {
                 }
                 continue;
             }
+            if KIND == AA_LOCAL {
+                for y in y0..y1 {
+                    copy_row(&mut out[(y - y0) * nx..][..nx], read(OPP[i], mem_row(y, z)));
+                }
+                continue;
+            }
             let zs = zs.rem_euclid(nz as isize) as usize;
             for y in y0..y1 {
                 let ys = (y + ny).wrapping_add_signed(-(C[i][1] as isize)) % ny;
-                let src = &self.f[i * self.stride + mem_row(ys, zs)..][..nx];
+                let src = read(i, mem_row(ys, zs));
                 gather_shifted(&mut out[(y - y0) * nx..][..nx], src, nx, C[i][0]);
             }
         }
@@ -457,13 +628,40 @@ impl<S: Storage> Fluid<S> {
             collide_cells::<false>(&mut scratch[..Q * len], len, &[], self.omega, None);
         }
         for i in 0..Q {
+            let zt = z as isize + C[i][2] as isize;
+            // AA_NEIGHBOUR: f*_i goes to the slot of the opposite direction at x + c_i, or,
+            // leaving through a wall, stays in the cell's own slot i.
+            let push = KIND == AA_NEIGHBOUR && self.wall_of(zt).is_none();
             for y in y0..y1 {
-                let d =
-                    std::slice::from_raw_parts_mut(dst.0.add(i * self.stride + mem_row(y, z)), nx);
-                for (o, v) in d.iter_mut().zip(&scratch[i * len + (y - y0) * nx..][..nx]) {
-                    *o = S::store(*v);
+                let s = &scratch[i * len + (y - y0) * nx..][..nx];
+                if push {
+                    let yt = (y + ny).wrapping_add_signed(C[i][1] as isize) % ny;
+                    let zt = zt.rem_euclid(nz as isize) as usize;
+                    let d = std::slice::from_raw_parts_mut(
+                        dst.0.add(OPP[i] * self.stride + mem_row(yt, zt)),
+                        nx,
+                    );
+                    scatter_shifted(d, s, nx, C[i][0]);
+                } else {
+                    let d = std::slice::from_raw_parts_mut(
+                        dst.0.add(i * self.stride + mem_row(y, z)),
+                        nx,
+                    );
+                    for (o, v) in d.iter_mut().zip(s) {
+                        *o = S::store(*v);
+                    }
                 }
             }
+        }
+    }
+
+    /// The wall a link to plane `zs` crosses (its velocity), if plane `zs` is beyond one.
+    #[inline]
+    fn wall_of(&self, zs: isize) -> Option<[f64; 3]> {
+        match self.boundary {
+            ZBoundary::Walls { bottom, .. } if zs < 0 => Some(bottom),
+            ZBoundary::Walls { top, .. } if zs >= self.nz as isize => Some(top),
+            _ => None,
         }
     }
 
@@ -551,19 +749,33 @@ impl<S: Storage> Fluid<S> {
     }
 
     /// The raw shifted population arrays (direction-major, `stride` apart, rows `pitch` long
-    /// including their padding), for checkpoints.
+    /// including their padding), as stored: in the AA pattern's swapped layout after an odd
+    /// number of AA steps ([`aa`]). [`Self::export_populations`] gives the canonical state.
     pub fn raw_populations(&self) -> (&[S], usize) {
         (&self.f[..], self.stride)
     }
 
     /// The stored (shifted, post-collision) populations of every cell as little-endian bytes in
     /// the storage precision, direction after direction (Q · cells values, no padding): the
-    /// exact state for a checkpoint.
+    /// exact state for a checkpoint. Always the canonical f* (un-swapped after an odd number of
+    /// AA steps), so a checkpoint of either streaming pattern resumes in the other.
     pub fn export_populations(&self) -> Vec<u8> {
         // Dense cell order (x fastest), without the row padding: the format does not depend
         // on the memory layout.
         let n = self.cells();
         let mut out = Vec::with_capacity(Q * n * S::BYTES);
+        if self.swapped {
+            for i in 0..Q {
+                for z in 0..self.nz {
+                    for y in 0..self.ny {
+                        for x in 0..self.nx {
+                            self.f[self.slot(i, x, y, z)].write_le(&mut out);
+                        }
+                    }
+                }
+            }
+            return out;
+        }
         for i in 0..Q {
             for row in 0..self.ny * self.nz {
                 let start = i * self.stride + row * self.pitch;
@@ -575,8 +787,9 @@ impl<S: Storage> Fluid<S> {
         out
     }
 
-    /// Restores populations written by [`Fluid::export_populations`] and the step counter.
-    /// The force field is left as it is: the run rebuilds it before every step.
+    /// Restores populations written by [`Fluid::export_populations`] (by either streaming
+    /// pattern) and the step counter; the lattice is then in the canonical layout. The force
+    /// field is left as it is: the run rebuilds it before every step.
     pub fn set_raw_populations(&mut self, bytes: &[u8], steps: u64) -> Result<(), String> {
         let n = self.cells();
         let expected = Q * n * S::BYTES;
@@ -602,6 +815,7 @@ impl<S: Storage> Fluid<S> {
             }
         }
         self.steps = steps;
+        self.swapped = false;
         self.step_u_at = u64::MAX;
         Ok(())
     }
@@ -616,6 +830,30 @@ fn wrap_x(x: usize, cx: i32, nx: usize) -> usize {
         -1 if x + 1 == nx => 0,
         -1 => x + 1,
         _ => x,
+    }
+}
+
+/// Stores the values of one row `s` at (x + c_x) mod nx of `d` (the push of the AA step).
+#[inline(always)]
+fn scatter_shifted<S: Storage>(d: &mut [S], s: &[f64], nx: usize, cx: i32) {
+    match cx {
+        0 => {
+            for (o, v) in d.iter_mut().zip(s) {
+                *o = S::store(*v);
+            }
+        }
+        1 => {
+            for (o, v) in d[1..].iter_mut().zip(&s[..nx - 1]) {
+                *o = S::store(*v);
+            }
+            d[0] = S::store(s[nx - 1]);
+        }
+        _ => {
+            for (o, v) in d[..nx - 1].iter_mut().zip(&s[1..]) {
+                *o = S::store(*v);
+            }
+            d[nx - 1] = S::store(s[0]);
+        }
     }
 }
 

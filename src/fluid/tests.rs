@@ -25,8 +25,15 @@ fn profile<S: Storage>(fl: &Fluid<S>) -> Vec<f64> {
         .collect()
 }
 
-/// Runs until the profile changes by less than `tol` over 100 steps (or `max` steps).
+/// Runs until the profile changes by less than `tol` over 100 steps (or `max` steps), then one
+/// step more: an odd number of steps in all, so the AA pattern is checked in its swapped layout.
 fn run_to_steady<S: Storage>(fl: &mut Fluid<S>, tol: f64, max: usize) {
+    run_to_steady_even(fl, tol, max);
+    fl.step();
+}
+
+/// [`run_to_steady`] without the last step.
+fn run_to_steady_even<S: Storage>(fl: &mut Fluid<S>, tol: f64, max: usize) {
     let mut prev = profile(fl);
     for _ in 0..max / 100 {
         for _ in 0..100 {
@@ -67,21 +74,27 @@ fn couette_error<S: Storage>(fl: &Fluid<S>, shear: f64) -> f64 {
 fn couette_from_rest_converges_to_the_exact_linear_profile() {
     // Non-cubic box; every τ of the issue. Tolerance 1e-10 of U_w: the scheme is exact for a
     // linear profile, so only round-off and the remaining transient (run until < 1e-15) remain.
-    for &tau in &[0.6, 1.0, 2.0] {
+    for (mode, &tau) in MODES
+        .iter()
+        .flat_map(|m| [0.6, 1.0, 2.0].iter().map(move |t| (*m, t)))
+    {
         let size = [5, 3, 12];
         let uw = 0.01;
         let shear = 2.0 * uw / size[2] as f64;
-        let mut fl = Fluid::<f64>::new(size, tau, walls(uw));
+        let mut fl = Fluid::<f64>::with_streaming(size, tau, walls(uw), mode);
         run_to_steady(&mut fl, 1e-16, 200_000);
         let err = couette_error(&fl, shear);
-        eprintln!("Couette from rest, tau {tau}: max relative error {err:e}");
-        assert!(err < 1e-10, "tau {tau}: relative error {err:e}");
+        eprintln!(
+            "Couette from rest, {}, tau {tau}: max relative error {err:e}",
+            mode.name()
+        );
+        assert!(err < 1e-10, "{mode:?} tau {tau}: relative error {err:e}");
         let mu = (tau - 0.5) / 3.0;
         let (top, bottom) = fl.wall_shear_stress();
         for s in [top, bottom] {
             assert!(
                 (s / (mu * shear) - 1.0).abs() < 1e-10,
-                "tau {tau}: wall stress {s} vs {}",
+                "{mode:?} tau {tau}: wall stress {s} vs {}",
                 mu * shear
             );
         }
@@ -93,18 +106,27 @@ fn couette_initial_state_is_already_steady() {
     let size = [4, 4, 10];
     let uw = 1e-3;
     let shear = 2.0 * uw / 10.0;
-    let mut fl = Fluid::<f64>::new(size, 0.8, walls(uw));
-    fl.init_couette(shear);
-    for _ in 0..500 {
-        fl.step();
+    for mode in MODES {
+        let mut fl = Fluid::<f64>::with_streaming(size, 0.8, walls(uw), mode);
+        fl.init_couette(shear);
+        // 501: ends on an odd step, in the AA pattern's swapped layout.
+        for _ in 0..501 {
+            fl.step();
+        }
+        let err = couette_error(&fl, shear);
+        assert!(err < 1e-12, "{mode:?}: initial Couette drifted by {err:e}");
     }
-    let err = couette_error(&fl, shear);
-    assert!(err < 1e-12, "initial Couette drifted by {err:e}");
 }
 
 /// Steady body-force driven channel flow between walls at rest: (measured, exact) profiles.
-fn poiseuille<S: Storage>(tau: f64, g: f64, nz: usize, tol: f64) -> (Vec<f64>, Vec<f64>) {
-    let mut fl = Fluid::<S>::new([2, 2, nz], tau, walls(0.0));
+fn poiseuille<S: Storage>(
+    tau: f64,
+    g: f64,
+    nz: usize,
+    tol: f64,
+    mode: Streaming,
+) -> (Vec<f64>, Vec<f64>) {
+    let mut fl = Fluid::<S>::with_streaming([2, 2, nz], tau, walls(0.0), mode);
     fl.force.set_uniform(Some([g, 0.0, 0.0]));
     run_to_steady(&mut fl, tol, 400_000);
     let nu = (tau - 0.5) / 3.0;
@@ -129,36 +151,43 @@ fn max_rel_error(u: &[f64], exact: &[f64]) -> f64 {
 #[test]
 fn poiseuille_is_exact_at_the_magic_relaxation_time() {
     let tau = 0.5 + (3.0f64 / 16.0).sqrt();
-    let (u, exact) = poiseuille::<f64>(tau, 1e-6, 16, 1e-17);
-    let err = max_rel_error(&u, &exact);
-    eprintln!("Poiseuille at the magic tau: max relative error {err:e}");
-    assert!(err < 1e-8, "relative error {err:e}");
+    for mode in MODES {
+        let (u, exact) = poiseuille::<f64>(tau, 1e-6, 16, 1e-17, mode);
+        let err = max_rel_error(&u, &exact);
+        eprintln!(
+            "Poiseuille at the magic tau, {}: max relative error {err:e}",
+            mode.name()
+        );
+        assert!(err < 1e-8, "{mode:?}: relative error {err:e}");
+    }
 }
 
 #[test]
 fn poiseuille_away_from_the_magic_tau_shows_the_known_bounce_back_slip() {
     // BGK with half-way bounce-back gives the exact parabola plus a uniform slip
     // u_s = g (16Λ − 3)/(24 ν), Λ = (τ − ½)² (zero at Λ = 3/16). Checked at three τ.
-    for tau in [0.8, 1.0, 1.5] {
-        check_slip(tau);
+    for mode in MODES {
+        for tau in [0.8, 1.0, 1.5] {
+            check_slip(tau, mode);
+        }
     }
 }
 
-fn check_slip(tau: f64) {
+fn check_slip(tau: f64, mode: Streaming) {
     let g = 1e-6;
-    let (u, exact) = poiseuille::<f64>(tau, g, 16, 1e-17);
+    let (u, exact) = poiseuille::<f64>(tau, g, 16, 1e-17, mode);
     let diffs: Vec<f64> = u.iter().zip(&exact).map(|(a, b)| a - b).collect();
     let mean = diffs.iter().sum::<f64>() / diffs.len() as f64;
     let spread = diffs.iter().map(|d| (d - mean).abs()).fold(0.0, f64::max);
     let umax = exact.iter().cloned().fold(0.0, f64::max);
     assert!(
         spread < 1e-8 * umax,
-        "tau {tau}: error is not a uniform slip: spread {spread:e}"
+        "{mode:?} tau {tau}: error is not a uniform slip: spread {spread:e}"
     );
     let expect = slip_velocity(tau, g);
     assert!(
         (mean / expect - 1.0).abs() < 1e-6,
-        "tau {tau}: slip {mean:e}, expected {expect:e}"
+        "{mode:?} tau {tau}: slip {mean:e}, expected {expect:e}"
     );
 }
 
@@ -175,9 +204,12 @@ fn shear_wave_decays_at_the_lattice_viscosity() {
     // O(k²) dispersion of the scheme well below the 0.5 % tolerance of the issue.
     let l = 64usize;
     let k = 2.0 * std::f64::consts::PI / l as f64;
-    for &tau in &[0.6, 1.0, 1.5] {
+    for (mode, &tau) in MODES
+        .iter()
+        .flat_map(|m| [0.6, 1.0, 1.5].iter().map(move |t| (*m, t)))
+    {
         let nu = (tau - 0.5) / 3.0;
-        let mut fl = Fluid::<f64>::new([1, 1, l], tau, ZBoundary::Periodic);
+        let mut fl = Fluid::<f64>::with_streaming([1, 1, l], tau, ZBoundary::Periodic, mode);
         let amp = 1e-3;
         for z in 0..l {
             // Equilibrium plus the first-order non-equilibrium part of the wave.
@@ -196,8 +228,9 @@ fn shear_wave_decays_at_the_lattice_viscosity() {
                 * 2.0
                 / l as f64
         };
+        // t0 even, t1 − t0 odd: the AA pattern is projected in both layouts.
         let t0 = 50;
-        let t1 = 50 + (0.7 / (nu * k * k)) as usize;
+        let t1 = 50 + ((0.7 / (nu * k * k)) as usize | 1);
         for _ in 0..t0 {
             fl.step();
         }
@@ -208,10 +241,13 @@ fn shear_wave_decays_at_the_lattice_viscosity() {
         let a1 = project(&fl);
         let nu_measured = (a0 / a1).ln() / (k * k * (t1 - t0) as f64);
         let rel = nu_measured / nu - 1.0;
-        eprintln!("shear wave, tau {tau}: nu relative error {rel:e}");
+        eprintln!(
+            "shear wave, {}, tau {tau}: nu relative error {rel:e}",
+            mode.name()
+        );
         assert!(
             rel.abs() < 5e-3,
-            "tau {tau}: nu {nu_measured} vs {nu} ({:.3} %)",
+            "{mode:?} tau {tau}: nu {nu_measured} vs {nu} ({:.3} %)",
             100.0 * rel
         );
     }
@@ -219,36 +255,47 @@ fn shear_wave_decays_at_the_lattice_viscosity() {
 
 #[test]
 fn uniform_force_adds_exactly_f_per_cell_per_step() {
-    let size = [6, 5, 4];
-    let g = [1e-5, -2e-6, 3e-6];
-    let mut fl = Fluid::<f64>::new(size, 0.9, ZBoundary::Periodic);
-    fl.force.set_uniform(Some(g));
-    let n = (size[0] * size[1] * size[2]) as f64;
-    let m0 = fl.mass();
-    let mut p_prev = fl.momentum();
-    for step in 0..200 {
-        fl.step();
-        let p = fl.momentum();
-        for a in 0..3 {
-            let dp = p[a] - p_prev[a];
-            assert!(
-                (dp - n * g[a]).abs() < 1e-14,
-                "step {step} axis {a}: dp {dp:e} vs {:e}",
-                n * g[a]
-            );
+    // [6, 5, 4]: row-block path; [20, 5, 4]: vector rows (with wrap and padding lanes).
+    for (mode, size) in MODES
+        .iter()
+        .flat_map(|m| [[6, 5, 4], [20, 5, 4]].into_iter().map(move |s| (*m, s)))
+    {
+        let g = [1e-5, -2e-6, 3e-6];
+        let mut fl = Fluid::<f64>::with_streaming(size, 0.9, ZBoundary::Periodic, mode);
+        fl.force.set_uniform(Some(g));
+        let n = (size[0] * size[1] * size[2]) as f64;
+        let m0 = fl.mass();
+        let mut p_prev = fl.momentum();
+        for step in 0..200 {
+            fl.step();
+            let p = fl.momentum();
+            for a in 0..3 {
+                let dp = p[a] - p_prev[a];
+                assert!(
+                    (dp - n * g[a]).abs() < 1e-14,
+                    "{mode:?} {size:?} step {step} axis {a}: dp {dp:e} vs {:e}",
+                    n * g[a]
+                );
+            }
+            p_prev = p;
         }
-        p_prev = p;
+        assert!((fl.mass() - m0).abs() < 1e-12 * m0);
     }
-    assert!((fl.mass() - m0).abs() < 1e-12 * m0);
 }
 
 /// A Couette flow with a localised, time-dependent force blob: mass is conserved to round-off
 /// and, every step, the momentum change equals the applied force minus what the walls took.
 #[test]
 fn mass_and_momentum_balance_with_walls_and_forces() {
+    for mode in MODES {
+        mass_and_momentum_balance(mode);
+    }
+}
+
+fn mass_and_momentum_balance(mode: Streaming) {
     let size = [6, 5, 8];
     let uw = 0.01;
-    let mut fl = Fluid::<f64>::new(size, 0.7, walls(uw));
+    let mut fl = Fluid::<f64>::with_streaming(size, 0.7, walls(uw), mode);
     fl.init_couette(2.0 * uw / size[2] as f64);
     let m0 = fl.mass();
     let mut p_prev = fl.momentum();
@@ -272,13 +319,16 @@ fn mass_and_momentum_balance_with_walls_and_forces() {
             let dp = p[a] - p_prev[a];
             assert!(
                 (dp - expect).abs() < 1e-13,
-                "step {step} axis {a}: {dp:e} vs {expect:e}"
+                "{mode:?} step {step} axis {a}: {dp:e} vs {expect:e}"
             );
         }
         p_prev = p;
     }
     let drift = (fl.mass() - m0).abs() / m0;
-    assert!(drift < 1e-13, "mass drift {drift:e} over 10⁴ steps");
+    assert!(
+        drift < 1e-13,
+        "{mode:?}: mass drift {drift:e} over 10⁴ steps"
+    );
 }
 
 #[test]
@@ -286,50 +336,71 @@ fn f32_storage_passes_couette_and_poiseuille_at_paper_velocities() {
     // U_w = 1e-3 as in the paper. Measured: 3.4e-7 of U_w (Couette), 3.2e-6 of u_max
     // (Poiseuille, whose steady state accumulates rounding of the body-force increments).
     // Tolerance 3e-5: ten times the worst measured value, and still a 1e-8 absolute velocity.
-    let size = [4, 3, 16];
-    let uw = 1e-3;
-    let shear = 2.0 * uw / size[2] as f64;
-    let mut fl = Fluid::<f32>::new(size, 1.0, walls(uw));
-    run_to_steady(&mut fl, 1e-13, 50_000);
-    let err = couette_error(&fl, shear);
-    assert!(err < 3e-5, "f32 Couette relative error {err:e}");
+    for mode in MODES {
+        let size = [4, 3, 16];
+        let uw = 1e-3;
+        let shear = 2.0 * uw / size[2] as f64;
+        let mut fl = Fluid::<f32>::with_streaming(size, 1.0, walls(uw), mode);
+        run_to_steady(&mut fl, 1e-13, 50_000);
+        let err = couette_error(&fl, shear);
+        eprintln!("f32 Couette, {}: relative error {err:e}", mode.name());
+        assert!(err < 3e-5, "{mode:?}: f32 Couette relative error {err:e}");
 
-    let tau = 0.5 + (3.0f64 / 16.0).sqrt();
-    let nz = 16;
-    let nu = (tau - 0.5) / 3.0;
-    // Body force such that u_max ≈ 1e-3.
-    let g = 1e-3 * 8.0 * nu / (nz * nz) as f64;
-    let (u, exact) = poiseuille::<f32>(tau, g, nz, 1e-13);
-    let err = max_rel_error(&u, &exact);
-    assert!(err < 3e-5, "f32 Poiseuille relative error {err:e}");
+        let tau = 0.5 + (3.0f64 / 16.0).sqrt();
+        let nz = 16;
+        let nu = (tau - 0.5) / 3.0;
+        // Body force such that u_max ≈ 1e-3.
+        let g = 1e-3 * 8.0 * nu / (nz * nz) as f64;
+        let (u, exact) = poiseuille::<f32>(tau, g, nz, 1e-13, mode);
+        let err = max_rel_error(&u, &exact);
+        eprintln!("f32 Poiseuille, {}: relative error {err:e}", mode.name());
+        assert!(
+            err < 3e-5,
+            "{mode:?}: f32 Poiseuille relative error {err:e}"
+        );
+    }
 }
 
 #[test]
 fn results_do_not_depend_on_the_thread_count() {
-    let run = |threads: usize| -> Vec<f64> {
+    // [13, 7, 9]: row-block path; [37, 7, 9]: vector rows. 51 steps: odd, so the AA pattern
+    // is compared in its swapped layout (raw arrays and canonical export).
+    for (mode, size) in MODES
+        .iter()
+        .flat_map(|m| [[13, 7, 9], [37, 7, 9]].into_iter().map(move |s| (*m, s)))
+    {
+        let a = thread_run(1, size, mode);
+        let b = thread_run(2, size, mode);
+        assert!(
+            a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()),
+            "{mode:?} {size:?}"
+        );
+    }
+}
+
+fn thread_run(threads: usize, size: [usize; 3], mode: Streaming) -> Vec<f64> {
+    {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
             .unwrap();
         pool.install(|| {
-            let mut fl = Fluid::<f64>::new([13, 7, 9], 0.8, walls(0.02));
+            let mut fl = Fluid::<f64>::with_streaming(size, 0.8, walls(0.02), mode);
             fl.init_couette(2.0 * 0.02 / 9.0);
-            for step in 0..50 {
+            for step in 0..51 {
                 fl.force.clear();
                 fl.force.add(fl.index(3, 2, step % 9), [1e-4, 2e-5, -1e-5]);
                 fl.step();
             }
             let (raw, _) = fl.raw_populations();
             let mut v: Vec<f64> = raw.to_vec();
+            v.extend(fl.export_populations().iter().map(|&b| b as f64));
             v.push(fl.mass());
             v.extend(fl.momentum());
             v.push(fl.wall_shear_stress().0);
             v
         })
-    };
-    let a = run(1);
-    let b = run(2);
-    assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
+    }
 }
 
 /// The vectorised row kernel (rows of ≥ 16 cells away from the walls; first, interior and
@@ -337,26 +408,35 @@ fn results_do_not_depend_on_the_thread_count() {
 /// mass/momentum balance with an odd row length.
 #[test]
 fn vectorised_rows_are_exact_too() {
+    for mode in MODES {
+        vectorised_rows_exact(mode);
+    }
+}
+
+fn vectorised_rows_exact(mode: Streaming) {
     for nx in [40usize, 37] {
         let size = [nx, 3, 12];
         let uw = 1e-3;
         let shear = 2.0 * uw / size[2] as f64;
-        let mut fl = Fluid::<f64>::new(size, 0.8, walls(uw));
+        let mut fl = Fluid::<f64>::with_streaming(size, 0.8, walls(uw), mode);
         run_to_steady(&mut fl, 1e-17, 100_000);
         let err = couette_error(&fl, shear);
-        assert!(err < 1e-10, "f64 nx = {nx}: {err:e}");
-        let mut fl = Fluid::<f32>::new(size, 0.8, walls(uw));
+        assert!(err < 1e-10, "{mode:?} f64 nx = {nx}: {err:e}");
+        let mut fl = Fluid::<f32>::with_streaming(size, 0.8, walls(uw), mode);
         run_to_steady(&mut fl, 1e-13, 100_000);
         let err = couette_error(&fl, shear);
-        eprintln!("vectorised f32 rows (f32 arithmetic), nx = {nx}: Couette error {err:e}");
-        assert!(err < 3e-5, "f32 nx = {nx}: {err:e}");
+        eprintln!(
+            "vectorised f32 rows (f32 arithmetic), {}, nx = {nx}: Couette error {err:e}",
+            mode.name()
+        );
+        assert!(err < 3e-5, "{mode:?} f32 nx = {nx}: {err:e}");
     }
     // Forced f32 rows (f32 arithmetic): Poiseuille at the magic τ, u_max ≈ 1e-3.
     let tau = 0.5 + (3.0f64 / 16.0).sqrt();
     let nz = 16;
     let nu = (tau - 0.5) / 3.0;
     let g = 1e-3 * 8.0 * nu / (nz * nz) as f64;
-    let mut fl = Fluid::<f32>::new([32, 2, nz], tau, walls(0.0));
+    let mut fl = Fluid::<f32>::with_streaming([32, 2, nz], tau, walls(0.0), mode);
     fl.force.set_uniform(Some([g, 0.0, 0.0]));
     run_to_steady(&mut fl, 1e-13, 100_000);
     let h = nz as f64;
@@ -364,10 +444,13 @@ fn vectorised_rows_are_exact_too() {
         .map(|z| g / (2.0 * nu) * (z as f64 + 0.5) * (h - 0.5 - z as f64))
         .collect();
     let err = max_rel_error(&profile(&fl), &exact);
-    eprintln!("vectorised f32 rows, forced (Poiseuille): error {err:e}");
-    assert!(err < 3e-5, "f32 forced rows: {err:e}");
+    eprintln!(
+        "vectorised f32 rows, forced (Poiseuille), {}: error {err:e}",
+        mode.name()
+    );
+    assert!(err < 3e-5, "{mode:?} f32 forced rows: {err:e}");
 
-    let mut fl = Fluid::<f64>::new([37, 4, 6], 0.7, walls(0.01));
+    let mut fl = Fluid::<f64>::with_streaming([37, 4, 6], 0.7, walls(0.01), mode);
     fl.init_couette(2.0 * 0.01 / 6.0);
     let m0 = fl.mass();
     let mut p_prev = fl.momentum();
@@ -384,7 +467,7 @@ fn vectorised_rows_are_exact_too() {
         for a in 0..3 {
             let dp = p[a] - p_prev[a];
             let expect = applied[a] - ex.bottom[a] - ex.top[a];
-            assert!((dp - expect).abs() < 1e-13, "step {step} axis {a}");
+            assert!((dp - expect).abs() < 1e-13, "{mode:?} step {step} axis {a}");
         }
         p_prev = p;
     }
@@ -397,8 +480,8 @@ fn vectorised_rows_are_exact_too() {
 /// the recomputation.
 #[test]
 fn kept_step_velocity_equals_the_recomputed_one() {
-    fn check<S: Storage>(size: [usize; 3], tol: f64) {
-        let mut fl = Fluid::<S>::new(size, 0.8, walls(0.01));
+    fn check<S: Storage>(size: [usize; 3], tol: f64, mode: Streaming) {
+        let mut fl = Fluid::<S>::with_streaming(size, 0.8, walls(0.01), mode);
         fl.init_couette(2.0 * 0.01 / size[2] as f64);
         fl.keep_step_velocity(true);
         let cells = fl.cells();
@@ -417,7 +500,7 @@ fn kept_step_velocity_equals_the_recomputed_one() {
                 for c in 0..3 {
                     assert!(
                         (a[c] - b[c]).abs() <= tol,
-                        "{} {size:?} step {step} cell {idx}: {a:?} vs {b:?}",
+                        "{} {mode:?} {size:?} step {step} cell {idx}: {a:?} vs {b:?}",
                         S::NAME
                     );
                 }
@@ -425,7 +508,155 @@ fn kept_step_velocity_equals_the_recomputed_one() {
             assert!(forced > 0);
         }
     }
-    check::<f64>([37, 5, 6], 1e-16);
-    check::<f64>([5, 4, 7], 1e-16);
-    check::<f32>([40, 4, 6], 2e-9);
+    for mode in MODES {
+        check::<f64>([37, 5, 6], 1e-16, mode);
+        check::<f64>([5, 4, 7], 1e-16, mode);
+        check::<f32>([40, 4, 6], 2e-9, mode);
+    }
+}
+
+/// Both streaming patterns, for the tests that must hold for each.
+const MODES: [Streaming; 2] = [Streaming::TwoLattice, Streaming::Aa];
+
+/// A state with every population different (a Couette flow between walls moving in x and y,
+/// perturbed cell by cell and direction by direction), so a population read from a wrong
+/// slot shows.
+fn perturbed<S: Storage>(size: [usize; 3], boundary: ZBoundary, mode: Streaming) -> Fluid<S> {
+    let mut fl = Fluid::<S>::with_streaming(size, 0.8, boundary, mode);
+    fl.init_couette(2.0 * 0.01 / size[2] as f64);
+    for idx in 0..fl.cells() {
+        let mut f = fl.populations(idx);
+        for (i, v) in f.iter_mut().enumerate() {
+            *v += 1e-4 * ((idx * 19 + i) as f64 * 0.7548).sin();
+        }
+        fl.set_populations(idx, &f);
+    }
+    fl.keep_step_velocity(true);
+    fl
+}
+
+/// A time-dependent force on scattered cells (wall planes, interior rows, row ends).
+fn push_forces<S: Storage>(fl: &mut Fluid<S>, step: usize) {
+    fl.force.clear();
+    let cells = fl.cells();
+    for k in 0..23 {
+        let idx = (k * 7919 + step * 104_729) % cells;
+        let s = 1e-4 * ((k % 5) as f64 - 2.0 + 0.1 * step as f64);
+        fl.force.add(idx, [s, -0.5 * s, 0.25 * s]);
+    }
+}
+
+/// Everything observable of a fluid, as bits: canonical populations (checkpoint bytes), the
+/// wall exchange, mass, momentum, max speed, the fields, velocity and kept step velocity.
+fn observables<S: Storage>(fl: &Fluid<S>) -> Vec<u64> {
+    let mut v: Vec<u64> = fl.export_populations().iter().map(|&b| b as u64).collect();
+    let ex = fl.wall_exchange();
+    let mut x: Vec<f64> = ex.bottom.into_iter().chain(ex.top).collect();
+    x.push(fl.mass());
+    x.extend(fl.momentum());
+    let (s, at) = fl.max_speed();
+    x.extend([s, at as f64]);
+    let (t, b) = fl.wall_shear_stress();
+    x.extend([t, b]);
+    let (rho, u) = fl.fields();
+    x.extend(rho);
+    x.extend(u.iter().flatten());
+    for idx in 0..fl.cells() {
+        x.extend(fl.velocity(idx));
+        x.extend(fl.step_velocity(idx));
+        x.extend(fl.populations(idx));
+    }
+    v.extend(x.iter().map(|a| a.to_bits()));
+    v
+}
+
+/// The AA pattern gives bitwise the two-lattice results after every step, odd and even
+/// (same per-cell arithmetic, wall term added at the same place, same summation order of
+/// the wall exchange), with moving walls, forces, kept step velocity, both kernel paths
+/// (row-block gather: nx < 16 and wall planes; vector rows with wrap and padding lanes:
+/// nx ≥ 16), a periodic box, and both precisions.
+#[test]
+fn aa_equals_two_lattice_bitwise_after_every_step() {
+    fn check<S: Storage>(size: [usize; 3], boundary: ZBoundary) {
+        let mut a = perturbed::<S>(size, boundary, Streaming::TwoLattice);
+        let mut b = perturbed::<S>(size, boundary, Streaming::Aa);
+        assert_eq!(observables(&a), observables(&b));
+        for step in 0..9 {
+            push_forces(&mut a, step);
+            push_forces(&mut b, step);
+            a.step();
+            b.step();
+            assert!(
+                observables(&a) == observables(&b),
+                "{} {size:?} {boundary:?}: differs after step {}",
+                S::NAME,
+                step + 1
+            );
+        }
+    }
+    let w = ZBoundary::Walls {
+        bottom: [-0.01, 0.004, 0.0],
+        top: [0.01, -0.002, 0.0],
+    };
+    for size in [[13, 10, 9], [37, 6, 7], [16, 1, 3], [5, 4, 1], [1, 1, 4]] {
+        check::<f64>(size, w);
+        check::<f32>(size, w);
+    }
+    check::<f64>([33, 5, 4], ZBoundary::Periodic);
+    check::<f32>([33, 5, 4], ZBoundary::Periodic);
+    check::<f64>([13, 10, 9], ZBoundary::Periodic);
+}
+
+/// A checkpoint written after an odd and an even number of steps in either pattern resumes
+/// in either, bitwise on the uninterrupted run; and populations set in the swapped layout
+/// read back unchanged.
+#[test]
+fn checkpoints_resume_across_streaming_patterns() {
+    let w = walls(0.01);
+    for size in [[13, 10, 9], [37, 6, 7]] {
+        for n in [4usize, 7] {
+            for (from, to) in [
+                (Streaming::Aa, Streaming::TwoLattice),
+                (Streaming::TwoLattice, Streaming::Aa),
+                (Streaming::Aa, Streaming::Aa),
+            ] {
+                let mut reference = perturbed::<f64>(size, w, Streaming::TwoLattice);
+                let mut first = perturbed::<f64>(size, w, from);
+                for step in 0..n {
+                    push_forces(&mut reference, step);
+                    reference.step();
+                    push_forces(&mut first, step);
+                    first.step();
+                }
+                let bytes = first.export_populations();
+                let mut resumed = Fluid::<f64>::with_streaming(size, 0.8, w, to);
+                resumed.keep_step_velocity(true);
+                resumed.set_raw_populations(&bytes, first.steps()).unwrap();
+                assert_eq!(resumed.steps(), n as u64);
+                assert_eq!(resumed.export_populations(), bytes);
+                for step in n..n + 5 {
+                    push_forces(&mut reference, step);
+                    reference.step();
+                    push_forces(&mut resumed, step);
+                    resumed.step();
+                    assert!(
+                        observables(&reference) == observables(&resumed),
+                        "{size:?} {from:?} -> {to:?} after {n}: differs at step {}",
+                        step + 1
+                    );
+                }
+            }
+        }
+    }
+    // set_populations / populations in the swapped layout (after an odd number of steps).
+    let mut fl = perturbed::<f64>([13, 10, 9], w, Streaming::Aa);
+    fl.step();
+    let before = fl.export_populations();
+    let f: [f64; Q] = std::array::from_fn(|i| 1e-3 * i as f64);
+    let idx = fl.index(12, 0, 8);
+    let old = fl.populations(idx);
+    fl.set_populations(idx, &f);
+    assert_eq!(fl.populations(idx), f);
+    fl.set_populations(idx, &old);
+    assert_eq!(fl.export_populations(), before);
 }
