@@ -8,6 +8,7 @@
 //! tau = 1.0               # BGK relaxation time, > 1/2
 //! boundary_z = "walls"    # "walls" (moving half-way bounce-back) or "periodic"
 //! precision = "f64"       # population storage: "f64" or "f32" (shifted)
+//! streaming = "two-lattice" # "two-lattice" (pull) or "aa" (in place, one lattice); same results
 //!
 //! [flow]
 //! reynolds = 0.01         # Re = γ̇R²/ν (needs [capsule] radius), or give shear_rate instead
@@ -73,6 +74,10 @@ pub struct Domain {
     pub boundary_z: BoundaryZ,
     #[serde(default = "default_precision")]
     pub precision: Precision,
+    /// Streaming pattern ([`crate::fluid::Streaming`]): `"two-lattice"` or `"aa"` (in place,
+    /// half the memory); bitwise the same results, and checkpoints resume in either.
+    #[serde(default)]
+    pub streaming: crate::fluid::Streaming,
 }
 fn default_boundary() -> BoundaryZ {
     BoundaryZ::Walls
@@ -708,6 +713,27 @@ mod tests {
         let bad = BASE.replace("steps = 100", "steps = 100\nduration = 3.0");
         let e = parse(&bad, "t.toml", &[]).unwrap_err().0;
         assert!(e.contains("exactly one"), "{e}");
+
+        let bad = BASE.replace("tau = 0.8", "tau = 0.8\nstreaming = \"ab\"");
+        let e = parse(&bad, "t.toml", &[]).unwrap_err().0;
+        assert!(
+            e.contains("domain.streaming")
+                && e.contains("line 4")
+                && e.contains("`two-lattice`")
+                && e.contains("`aa`"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn streaming_defaults_to_two_lattice_and_accepts_aa() {
+        use crate::fluid::Streaming;
+        let l = parse(BASE, "t.toml", &[]).unwrap();
+        assert_eq!(l.config.domain.streaming, Streaming::TwoLattice);
+        let l = parse(BASE, "t.toml", &["domain.streaming=aa".into()]).unwrap();
+        assert_eq!(l.config.domain.streaming, Streaming::Aa);
+        let l = parse(BASE, "t.toml", &["domain.streaming=\"two-lattice\"".into()]).unwrap();
+        assert_eq!(l.config.domain.streaming, Streaming::TwoLattice);
     }
 
     /// Random edits of valid configurations (bytes replaced, inserted, deleted; lines
@@ -758,6 +784,7 @@ mod tests {
             "capsule.maxwell_modulus",
             "capsule.centres",
             "domain.precision",
+            "domain.streaming",
         ];
         for _ in 0..4000 {
             let base = if rng.random_bool(0.5) { BASE } else { capsule };

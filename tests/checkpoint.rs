@@ -1,6 +1,7 @@
 //! Checkpoint and resume through the `capsflow` binary (issue 7): a run stopped, killed or
 //! terminated and then resumed ends with exactly the outputs of an uninterrupted run.
 
+use capsflow::io::checkpoint::Checkpoint;
 use rand::{RngExt, SeedableRng};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -353,24 +354,44 @@ fn a_fluid_only_run_resumes_bitwise() {
             .unwrap();
         ok(&o, "fluid run");
     };
+    // The uninterrupted two-lattice run against a stopped (at an odd step: the AA pattern's
+    // swapped layout) and resumed run of each streaming pattern: the same outputs.
     for prec in ["f64", "f32"] {
-        let (a, b) = (dir.join(format!("a-{prec}")), dir.join(format!("b-{prec}")));
+        let a = dir.join(format!("a-{prec}"));
         let set = format!("domain.precision={prec}");
         run(&a, &["--threads", "2", "--set", &set]);
-        run(
-            &b,
-            &["--threads", "1", "--set", &set, "--stop-at-step", "123"],
-        );
-        ok(&resume(&b, 2), "fluid resume");
-        for f in [
-            "fluid.csv",
-            "fluid.pvd",
-            "checkpoints/ckpt_000000000300.bin",
-            "vtk/fluid_000000200.vti",
-        ] {
+        for streaming in ["two-lattice", "aa"] {
+            let b = dir.join(format!("b-{prec}-{streaming}"));
+            let s = format!("domain.streaming={streaming}");
+            run(
+                &b,
+                &[
+                    "--threads",
+                    "1",
+                    "--set",
+                    &set,
+                    "--set",
+                    &s,
+                    "--stop-at-step",
+                    "123",
+                ],
+            );
+            ok(&resume(&b, 2), "fluid resume");
+            for f in ["fluid.csv", "fluid.pvd", "vtk/fluid_000000200.vti"] {
+                assert!(
+                    std::fs::read(a.join(f)).unwrap() == std::fs::read(b.join(f)).unwrap(),
+                    "{prec} {streaming}: {f} differs"
+                );
+            }
+            // The checkpoints differ in the configuration text they carry, not in the state.
+            let ck = "checkpoints/ckpt_000000000300.bin";
+            let (ca, cb) = (
+                Checkpoint::read(&a.join(ck)).unwrap(),
+                Checkpoint::read(&b.join(ck)).unwrap(),
+            );
             assert!(
-                std::fs::read(a.join(f)).unwrap() == std::fs::read(b.join(f)).unwrap(),
-                "{prec}: {f} differs"
+                ca.populations == cb.populations && ca.step == cb.step,
+                "{prec} {streaming}: final checkpoint state differs"
             );
         }
     }

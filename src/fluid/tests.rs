@@ -660,3 +660,48 @@ fn checkpoints_resume_across_streaming_patterns() {
     fl.set_populations(idx, &old);
     assert_eq!(fl.export_populations(), before);
 }
+
+/// The same through the run's checkpoint file format and trait objects, in both precisions:
+/// a checkpoint of an AA run after an odd step count, encoded and decoded, resumes a
+/// two-lattice fluid (and the reverse) bitwise on the uninterrupted run.
+#[test]
+fn checkpoint_files_resume_across_streaming_patterns() {
+    use crate::config::Precision;
+    use crate::io::checkpoint::Checkpoint;
+    use crate::sim::{driver::restore_fluid, fluid_checkpoint, new_fluid_with, FluidSolver};
+    let (size, w) = ([19, 6, 5], walls(0.02));
+    let forces = |fl: &mut dyn FluidSolver, step: usize| {
+        let f = fl.force_field();
+        f.clear();
+        f.add((step * 37) % (19 * 6 * 5), [1e-4, -2e-5, 3e-5]);
+    };
+    for p in [Precision::F64, Precision::F32] {
+        for (from, to) in [
+            (Streaming::Aa, Streaming::TwoLattice),
+            (Streaming::TwoLattice, Streaming::Aa),
+        ] {
+            let mut run = new_fluid_with(p, from, size, 0.9, w);
+            run.init_couette(2.0 * 0.02 / 5.0);
+            for step in 0..7 {
+                forces(run.as_mut(), step);
+                run.step();
+            }
+            let ck = fluid_checkpoint(run.as_ref(), 7, run.mass(), "", "");
+            let ck = Checkpoint::from_bytes(&ck.to_bytes()).unwrap();
+            let mut resumed = new_fluid_with(p, to, size, 0.9, w);
+            restore_fluid(resumed.as_mut(), &ck).unwrap();
+            for step in 7..12 {
+                forces(run.as_mut(), step);
+                run.step();
+                forces(resumed.as_mut(), step);
+                resumed.step();
+                assert_eq!(run.export_populations(), resumed.export_populations());
+                assert_eq!(
+                    run.wall_shear_stress().0.to_bits(),
+                    resumed.wall_shear_stress().0.to_bits()
+                );
+            }
+            assert_eq!(resumed.steps(), 12, "{p:?} {from:?} -> {to:?}");
+        }
+    }
+}

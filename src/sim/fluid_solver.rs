@@ -1,7 +1,7 @@
 //! The fluid behind a trait object, so the storage precision is a run-time choice.
 
 use crate::config::{KernelKind, Precision};
-use crate::fluid::{Fluid, ForceField, Storage, ZBoundary};
+use crate::fluid::{Fluid, ForceField, Storage, Streaming, ZBoundary};
 use crate::ibm::{self, Grid};
 
 /// What the run loop and the immersed boundary need from the fluid.
@@ -114,15 +114,26 @@ impl<S: Storage> FluidSolver for Fluid<S> {
     }
 }
 
-/// A fluid with the requested storage precision.
+/// A fluid with the requested storage precision (two-lattice streaming).
 pub fn new_fluid(
     p: Precision,
     size: [usize; 3],
     tau: f64,
     boundary: ZBoundary,
 ) -> Box<dyn FluidSolver> {
+    new_fluid_with(p, Streaming::TwoLattice, size, tau, boundary)
+}
+
+/// A fluid with the requested storage precision and streaming pattern.
+pub fn new_fluid_with(
+    p: Precision,
+    streaming: Streaming,
+    size: [usize; 3],
+    tau: f64,
+    boundary: ZBoundary,
+) -> Box<dyn FluidSolver> {
     match p {
-        Precision::F64 => Box::new(Fluid::<f64>::new(size, tau, boundary)),
-        Precision::F32 => Box::new(Fluid::<f32>::new(size, tau, boundary)),
+        Precision::F64 => Box::new(Fluid::<f64>::with_streaming(size, tau, boundary, streaming)),
+        Precision::F32 => Box::new(Fluid::<f32>::with_streaming(size, tau, boundary, streaming)),
     }
 }

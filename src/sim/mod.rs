@@ -15,7 +15,7 @@ use crate::io::vtk::{self, Array};
 use crate::units::Derived;
 use anyhow::{Context, Result};
 pub use driver::{Outcome, RunOptions};
-pub use fluid_solver::{new_fluid, FluidSolver};
+pub use fluid_solver::{new_fluid, new_fluid_with, FluidSolver};
 use std::path::Path;
 
 /// Builds the fluid of a configuration, initialised as asked.
@@ -28,7 +28,8 @@ pub fn build_fluid(l: &Loaded, d: &Derived) -> Box<dyn FluidSolver> {
         },
         BoundaryZ::Periodic => ZBoundary::Periodic,
     };
-    let mut fl = new_fluid(c.domain.precision, c.domain.size, c.domain.tau, boundary);
+    let dom = &c.domain;
+    let mut fl = new_fluid_with(dom.precision, dom.streaming, dom.size, dom.tau, boundary);
     match c.flow.initial {
         Initial::Couette if d.shear_rate > 0.0 => fl.init_couette(d.shear_rate),
         _ => fl.init_rest(),
