@@ -4,12 +4,15 @@
 //! The probe streams `a[i] = s·b[i]` over arrays far larger than the caches with ordinary
 //! stores, and counts the DRAM traffic it really causes: the read of b, the write-allocate read
 //! of a and the write-back of a (3 words per element). The LB step is charged the same way for
-//! what it really moves per cell: in f64 it writes the new lattice with streaming stores, so
-//! 2·19·8 = 304 B (read + write, no write-allocate); in f32 with plain stores, 3·19·4 = 228 B.
-//! roofline MLUPS = bandwidth / bytes per cell. `roofline_write_allocate_mlups` is the bound
-//! of a two-lattice kernel with plain stores (456 B / 228 B), the figure the issue quotes.
+//! what it really moves per cell: the two-lattice step writes the new lattice with streaming
+//! stores where the CPU has them (x86-64 with AVX, both precisions), so 2·19 words (read +
+//! write, no write-allocate), else 3·19 words; the AA step ([`crate::fluid::aa`]) reads and
+//! writes back the same lines in place, 2·19 words. roofline MLUPS = bandwidth / bytes per
+//! cell. `roofline_write_allocate_mlups` is the bound of a two-lattice kernel with plain
+//! stores (3·19 words: 456 B f64, 228 B f32), the figure the issue quotes;
+//! `roofline_in_place_mlups` the bound of 2·19 words (304 B / 152 B).
 
-use crate::fluid::{Fluid, Storage, ZBoundary};
+use crate::fluid::{Fluid, Storage, Streaming, ZBoundary};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::time::Instant;
@@ -45,49 +48,78 @@ pub fn bandwidth_probe(reps: usize) -> f64 {
 pub struct FluidBench {
     pub size: [usize; 3],
     pub precision: String,
+    /// `"two-lattice"` or `"aa"`.
+    pub streaming: String,
     pub threads: usize,
     pub steps: usize,
     pub ms_per_step: f64,
     pub mlups: f64,
     pub bandwidth_gbs: f64,
+    /// Bytes this step moves per cell (the roofline's divisor).
     pub bytes_per_cell: usize,
     pub roofline_mlups: f64,
     pub roofline_write_allocate_mlups: f64,
+    pub roofline_in_place_mlups: f64,
+    /// mlups / roofline_mlups.
     pub roofline_ratio: f64,
+    /// AA only: mean time of its neighbour steps and of its local steps
+    /// ([`crate::fluid::aa`]), in ms.
+    pub ms_aa_steps: Option<[f64; 2]>,
 }
 
-/// Times `steps` complete fluid steps (force field present everywhere, moving walls) at `size`.
-pub fn bench_fluid<S: Storage>(size: [usize; 3], steps: usize, bandwidth_gbs: f64) -> FluidBench {
+/// Times `steps` complete fluid steps (force field present everywhere, moving walls) at `size`,
+/// after 4 untimed ones (an even number: the AA pattern starts the timing in its canonical
+/// layout, and an even `steps` times as many steps of each of its two kinds).
+pub fn bench_fluid<S: Storage>(
+    size: [usize; 3],
+    steps: usize,
+    bandwidth_gbs: f64,
+    streaming: Streaming,
+) -> FluidBench {
     let uw = 1e-3;
-    let mut fl = Fluid::<S>::new(
+    let mut fl = Fluid::<S>::with_streaming(
         size,
         1.0,
         ZBoundary::Walls {
             bottom: [-uw, 0.0, 0.0],
             top: [uw, 0.0, 0.0],
         },
+        streaming,
     );
     fl.init_couette(2.0 * uw / size[2] as f64);
     // A force on every row, so the forced collision variant is what is timed.
     fl.force.set_uniform(Some([1e-9, 0.0, 0.0]));
-    for _ in 0..3 {
+    for _ in 0..4 {
         fl.step();
     }
+    // Each step timed on its own too, by parity (the AA step kinds alternate).
+    let mut by_parity = [(0.0, 0usize); 2];
     let t = Instant::now();
-    for _ in 0..steps {
+    for k in 0..steps {
+        let t1 = Instant::now();
         fl.step();
+        let p = &mut by_parity[k % 2];
+        p.0 += t1.elapsed().as_secs_f64();
+        p.1 += 1;
     }
     let dt = t.elapsed().as_secs_f64();
     let cells = (size[0] * size[1] * size[2]) as f64;
     let mlups = cells * steps as f64 / dt / 1e6;
+    let ms_aa_steps = (streaming == Streaming::Aa && steps >= 2)
+        .then(|| by_parity.map(|(t, n)| t / n as f64 * 1e3));
     let word = std::mem::size_of::<S>();
-    let streams = if S::STREAMING_STORES { 2 } else { 3 };
-    let bytes_per_cell = streams * crate::lattice::Q * word;
-    let roofline = bandwidth_gbs * 1e9 / bytes_per_cell as f64 / 1e6;
-    let roofline_wa = bandwidth_gbs * 1e9 / (3 * crate::lattice::Q * word) as f64 / 1e6;
+    let streams = match streaming {
+        Streaming::TwoLattice if !S::STREAMING_STORES => 3,
+        _ => 2,
+    };
+    let q = crate::lattice::Q;
+    let bytes_per_cell = streams * q * word;
+    let bound = |bytes: usize| bandwidth_gbs * 1e9 / bytes as f64 / 1e6;
+    let roofline = bound(bytes_per_cell);
     FluidBench {
         size,
         precision: S::NAME.to_string(),
+        streaming: streaming.name().to_string(),
         threads: rayon::current_num_threads(),
         steps,
         ms_per_step: dt / steps as f64 * 1e3,
@@ -95,8 +127,10 @@ pub fn bench_fluid<S: Storage>(size: [usize; 3], steps: usize, bandwidth_gbs: f6
         bandwidth_gbs,
         bytes_per_cell,
         roofline_mlups: roofline,
-        roofline_write_allocate_mlups: roofline_wa,
+        roofline_write_allocate_mlups: bound(3 * q * word),
+        roofline_in_place_mlups: bound(2 * q * word),
         roofline_ratio: mlups / roofline,
+        ms_aa_steps,
     }
 }
 

@@ -22,6 +22,22 @@ pub enum Precision {
     F32,
 }
 
+/// `--streaming` of `bench` (the configuration's `domain.streaming`).
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+pub enum StreamingArg {
+    TwoLattice,
+    Aa,
+}
+
+impl From<StreamingArg> for crate::fluid::Streaming {
+    fn from(s: StreamingArg) -> Self {
+        match s {
+            StreamingArg::TwoLattice => Self::TwoLattice,
+            StreamingArg::Aa => Self::Aa,
+        }
+    }
+}
+
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Run a simulation from a TOML configuration.
@@ -115,6 +131,9 @@ pub enum Command {
         size: [usize; 3],
         #[arg(long, value_enum, default_value = "f64")]
         precision: Precision,
+        /// Streaming pattern: two lattices (pull) or the in-place AA pattern.
+        #[arg(long, value_enum, default_value = "two-lattice")]
+        streaming: StreamingArg,
         #[arg(long, default_value_t = 50)]
         steps: usize,
         /// Worker threads (default: all cores).
@@ -334,6 +353,7 @@ pub fn main() -> Result<()> {
         Command::Bench {
             size,
             precision,
+            streaming,
             steps,
             threads,
             json,
@@ -341,21 +361,23 @@ pub fn main() -> Result<()> {
         } => {
             init_threads(threads)?;
             let bw = crate::bench::bandwidth_probe(5);
+            let s = streaming.into();
             let r = match precision {
-                Precision::F64 => crate::bench::bench_fluid::<f64>(size, steps, bw),
-                Precision::F32 => crate::bench::bench_fluid::<f32>(size, steps, bw),
+                Precision::F64 => crate::bench::bench_fluid::<f64>(size, steps, bw, s),
+                Precision::F32 => crate::bench::bench_fluid::<f32>(size, steps, bw, s),
             };
             if json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
                 println!(
-                    "fluid step {}x{}x{} {} on {} threads: {:.2} ms/step, {:.1} MLUPS\n\
+                    "fluid step {}x{}x{} {} {} on {} threads: {:.2} ms/step, {:.1} MLUPS\n\
                      bandwidth probe {:.1} GB/s -> roofline {:.1} MLUPS at {} B/cell: {:.0} % of roofline \
-                     (two-lattice bound with write-allocate: {:.1} MLUPS)",
+                     (bound at 3·19 words with write-allocate: {:.1} MLUPS, in place at 2·19: {:.1})",
                     r.size[0],
                     r.size[1],
                     r.size[2],
                     r.precision,
+                    r.streaming,
                     r.threads,
                     r.ms_per_step,
                     r.mlups,
@@ -363,8 +385,12 @@ pub fn main() -> Result<()> {
                     r.roofline_mlups,
                     r.bytes_per_cell,
                     100.0 * r.roofline_ratio,
-                    r.roofline_write_allocate_mlups
+                    r.roofline_write_allocate_mlups,
+                    r.roofline_in_place_mlups
                 );
+                if let Some([n, l]) = r.ms_aa_steps {
+                    println!("AA steps: neighbour {n:.2} ms, local {l:.2} ms");
+                }
             }
         }
     }

@@ -74,6 +74,11 @@ fn each_configuration_error_names_its_key() {
             &["--set", "run.nonsense=1"],
             &["run.nonsense", "--set"],
         ),
+        (
+            &GOOD.replace("tau = 0.9", "tau = 0.9\nstreaming = \"ab\""),
+            &[],
+            &["domain.streaming", "line 4", "`two-lattice`", "`aa`"],
+        ),
     ];
     for (text, extra, needles) in cases {
         let out = run_with(&dir, text, extra);
@@ -124,32 +129,47 @@ fn a_fluid_run_writes_its_outputs() {
 
 #[test]
 fn bench_prints_json() {
+    for streaming in ["two-lattice", "aa"] {
+        let out = bin()
+            .args([
+                "bench",
+                "--size",
+                "16,12,10",
+                "--steps",
+                "4",
+                "--json",
+                "--threads",
+                "1",
+                "--streaming",
+                streaming,
+            ])
+            .output()
+            .unwrap();
+        assert!(out.status.success());
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        for k in [
+            "mlups",
+            "roofline_mlups",
+            "roofline_in_place_mlups",
+            "bandwidth_gbs",
+            "ms_per_step",
+            "size",
+            "precision",
+            "streaming",
+            "threads",
+        ] {
+            assert!(v.get(k).is_some(), "missing {k}");
+        }
+        assert_eq!(v["threads"], 1);
+        assert_eq!(v["streaming"], streaming);
+        assert_eq!(v["ms_aa_steps"].is_array(), streaming == "aa");
+        assert!(v["mlups"].as_f64().unwrap() > 0.0);
+    }
     let out = bin()
-        .args([
-            "bench",
-            "--size",
-            "16,12,10",
-            "--steps",
-            "3",
-            "--json",
-            "--threads",
-            "1",
-        ])
+        .args(["bench", "--streaming", "ab", "--steps", "1"])
         .output()
         .unwrap();
-    assert!(out.status.success());
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    for k in [
-        "mlups",
-        "roofline_mlups",
-        "bandwidth_gbs",
-        "ms_per_step",
-        "size",
-        "precision",
-        "threads",
-    ] {
-        assert!(v.get(k).is_some(), "missing {k}");
-    }
-    assert_eq!(v["threads"], 1);
-    assert!(v["mlups"].as_f64().unwrap() > 0.0);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("two-lattice") && err.contains("aa"), "{err}");
 }
