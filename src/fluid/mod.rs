@@ -436,10 +436,12 @@ impl<S: Storage> Fluid<S> {
     /// * `AA_LOCAL`: loaded from the cell's own slots of the opposite directions, stored in its
     ///   own slots (aligned vector loads and stores, no neighbour).
     ///
-    /// Blocks that need the periodic wrap in x (the first and the one holding x = nx − 1;
-    /// `AA_LOCAL`: only a block with padding lanes) gather (and for `AA_NEIGHBOUR` scatter)
-    /// lane by lane; lanes past the row's end repeat its last cell and are stored only into
-    /// the row's padding, which nothing reads.
+    /// Blocks that need the periodic wrap in x (the first and the one holding x = nx − 1) gather
+    /// (and for `AA_NEIGHBOUR` scatter) lane by lane; lanes past the row's end repeat its last
+    /// cell and are stored only into the row's padding, which nothing reads. `AA_LOCAL` loads
+    /// whole lines, padding lanes included, with no force on those: the padding, which only
+    /// `AA_LOCAL` writes in the AA pattern, starts at zero and stays exactly zero (rest). (A
+    /// lane gather there also made LLVM scalarise the whole f32 collision.)
     ///
     /// # Safety
     /// As [`Self::update_block`]; the row must not touch a wall and nx ≥ 2·LANES.
@@ -485,25 +487,17 @@ impl<S: Storage> Fluid<S> {
         for b in 0..blocks {
             let x0 = b * l_;
             let mut fl = [V::<S>::splat(0.0); Q];
-            let edge = if KIND == AA_LOCAL {
-                x0 + l_ > nx
-            } else {
-                b == 0 || x0 + l_ >= nx
-            };
-            if edge {
+            if KIND == AA_LOCAL {
+                // Whole aligned lines, padding lanes included (see below).
+                crate::for_each_q!(I, {
+                    fl[I] = V::<S>::load(inp[I].add(x0));
+                });
+            } else if b == 0 || x0 + l_ >= nx {
                 crate::for_each_q!(I, {
                     fl[I] = V::<S>::gather(|l| {
                         let x = (x0 + l).min(nx - 1);
-                        if KIND == AA_LOCAL {
-                            *inp[I].add(x)
-                        } else {
-                            *inp[I].add(wrap_x(x, C[I][0], nx))
-                        }
+                        *inp[I].add(wrap_x(x, C[I][0], nx))
                     });
-                });
-            } else if KIND == AA_LOCAL {
-                crate::for_each_q!(I, {
-                    fl[I] = V::<S>::load(inp[I].add(x0));
                 });
             } else {
                 crate::for_each_q!(I, {
@@ -511,12 +505,27 @@ impl<S: Storage> Fluid<S> {
                     fl[I] = V::<S>::load(inp[I].offset(x0 as isize - C[I][0] as isize));
                 });
             }
+            let edge = b == 0 || x0 + l_ >= nx;
             if FORCED {
                 let mut fv = [V::<S>::splat(0.0); 3];
                 for a in 0..3 {
-                    fv[a] = V::<S>::gather_f64(|l| {
-                        (*force.add(if edge { (x0 + l).min(nx - 1) } else { x0 + l }))[a]
-                    });
+                    fv[a] = if KIND != AA_LOCAL {
+                        V::<S>::gather_f64(|l| {
+                            (*force.add(if edge { (x0 + l).min(nx - 1) } else { x0 + l }))[a]
+                        })
+                    } else if x0 + l_ <= nx {
+                        V::<S>::gather_f64(|l| (*force.add(x0 + l))[a])
+                    } else {
+                        // Padding lanes of the local step get no force, so the padding, zero
+                        // from the start, stays exactly at rest.
+                        V::<S>::gather_f64(|l| {
+                            if x0 + l < nx {
+                                (*force.add(x0 + l))[a]
+                            } else {
+                                0.0
+                            }
+                        })
+                    };
                 }
                 let u = lattice::collide_bgk_guo(&mut fl, fv, omega);
                 if let Some(vel) = vel {

@@ -592,6 +592,21 @@ fn aa_equals_two_lattice_bitwise_after_every_step() {
                 S::NAME,
                 step + 1
             );
+            // The AA local step computes the row padding too (whole lines, no force there):
+            // it must stay exactly at rest.
+            let (raw, stride) = b.raw_populations();
+            for i in 0..Q {
+                for row in 0..size[1] * size[2] {
+                    let start = i * stride + row * b.pitch;
+                    assert!(
+                        raw[start + size[0]..start + b.pitch]
+                            .iter()
+                            .all(|v| v.load() == 0.0),
+                        "{} {size:?}: padding of direction {i}, row {row} not at rest",
+                        S::NAME
+                    );
+                }
+            }
         }
     }
     let w = ZBoundary::Walls {
