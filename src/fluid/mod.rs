@@ -494,10 +494,16 @@ impl<S: Storage> Fluid<S> {
                 });
             } else if b == 0 || x0 + l_ >= nx {
                 crate::for_each_q!(I, {
-                    fl[I] = V::<S>::gather(|l| {
-                        let x = (x0 + l).min(nx - 1);
-                        *inp[I].add(wrap_x(x, C[I][0], nx))
-                    });
+                    if KIND == AA_NEIGHBOUR && C[I][0] == 0 {
+                        // No wrap in x: the whole line (padding lanes read the padding, zero
+                        // in the AA pattern, and are not stored).
+                        fl[I] = V::<S>::load(inp[I].add(x0));
+                    } else {
+                        fl[I] = V::<S>::gather(|l| {
+                            let x = (x0 + l).min(nx - 1);
+                            *inp[I].add(wrap_x(x, C[I][0], nx))
+                        });
+                    }
                 });
             } else {
                 crate::for_each_q!(I, {
@@ -538,10 +544,16 @@ impl<S: Storage> Fluid<S> {
             }
             if KIND == AA_NEIGHBOUR {
                 if edge {
-                    // Only the row's own cells, each to (x + c_x) mod nx.
+                    // Only the row's own cells, each to (x + c_x) mod nx: a whole line where
+                    // there is neither wrap nor padding.
+                    let whole = x0 + l_ <= nx;
                     crate::for_each_q!(I, {
-                        for l in 0..l_.min(nx - x0) {
-                            *out[I].add(wrap_x(x0 + l, -C[I][0], nx)) = S::store(fl[I].lane(l));
+                        if C[I][0] == 0 && whole {
+                            fl[I].store(out[I].add(x0));
+                        } else {
+                            for l in 0..l_.min(nx - x0) {
+                                *out[I].add(wrap_x(x0 + l, -C[I][0], nx)) = S::store(fl[I].lane(l));
+                            }
                         }
                     });
                 } else {
