@@ -46,7 +46,7 @@
 //! were just read: 2·19 values per cell, no write-allocate and no streaming stores needed, and
 //! only 19 memory streams (two lattices: 19 read + 19 write streams).
 
-use super::{wrap_x, Fluid, Storage, ZBoundary};
+use super::{copy_row, gather_shifted, wrap_x, Fluid, Storage, ZBoundary};
 use crate::lattice::{C, OPP, Q};
 
 impl<S: Storage> Fluid<S> {
@@ -67,6 +67,29 @@ impl<S: Storage> Fluid<S> {
             }
         }
         k * self.stride + pitch * (y + ny * z) + x
+    }
+
+    /// The canonical post-collision populations of row (y, z) in `buf`, direction after
+    /// direction (Q · nx values): in the swapped layout f*_k of the row is row (y + c_y,
+    /// z + c_z) of direction k̄ shifted by c_x, or, through a wall, row (y, z) of direction k.
+    pub(super) fn canonical_row(&self, y: usize, z: usize, buf: &mut [f64]) {
+        let (nx, ny, nz, pitch) = (self.nx, self.ny, self.nz, self.pitch);
+        for k in 0..Q {
+            let out = &mut buf[k * nx..(k + 1) * nx];
+            let zt = z as isize + C[k][2] as isize;
+            let through_wall =
+                matches!(self.boundary, ZBoundary::Walls { .. }) && (zt < 0 || zt >= nz as isize);
+            if !self.swapped || through_wall {
+                let start = k * self.stride + pitch * (y + ny * z);
+                copy_row(out, &self.f[start..start + nx]);
+            } else {
+                let yt = wrap_x(y, -C[k][1], ny);
+                let zt = zt.rem_euclid(nz as isize) as usize;
+                let start = OPP[k] * self.stride + pitch * (yt + ny * zt);
+                // out[x] = row[(x + c_x) mod nx].
+                gather_shifted(out, &self.f[start..start + nx], nx, -C[k][0]);
+            }
+        }
     }
 
     /// [`Self::slot`] of all 19 directions of the cell with dense index `idx`.

@@ -313,8 +313,13 @@ impl<S: Storage> Fluid<S> {
     /// Density and physical velocity of a cell: ρ = Σ f*, ρu = Σ c f* − F/2 (see module doc).
     #[inline]
     pub fn density_velocity(&self, idx: usize) -> (f64, [f64; 3]) {
-        let f = self.populations(idx);
-        let (drho, j) = lattice::moments(&f);
+        self.density_velocity_of(idx, &self.populations(idx))
+    }
+
+    /// [`Self::density_velocity`] of cell `idx` from its populations `f`.
+    #[inline]
+    fn density_velocity_of(&self, idx: usize, f: &[f64; Q]) -> (f64, [f64; 3]) {
+        let (drho, j) = lattice::moments(f);
         let rho = 1.0 + drho;
         let force = self.force.get(idx);
         let u = [
@@ -686,15 +691,29 @@ impl<S: Storage> Fluid<S> {
         }
     }
 
+    /// Calls `f(idx, f*)` for every cell of plane z in index order, with its canonical
+    /// populations read a whole row at a time ([`Self::canonical_row`]: contiguous copies in
+    /// either layout, where cell-by-cell lookups in the AA swapped layout cost ten times more).
+    fn for_each_in_plane(&self, z: usize, mut f: impl FnMut(usize, &[f64; Q])) {
+        let nx = self.nx;
+        let mut buf = vec![0.0; Q * nx];
+        for y in 0..self.ny {
+            self.canonical_row(y, z, &mut buf);
+            let idx0 = self.index(0, y, z);
+            for x in 0..nx {
+                let p: [f64; Q] = std::array::from_fn(|k| buf[k * nx + x]);
+                f(idx0 + x, &p);
+            }
+        }
+    }
+
     /// Total mass Σρ, summed per plane and then in plane order (thread-count independent).
     pub fn mass(&self) -> f64 {
         let per_plane: Vec<f64> = (0..self.nz)
             .into_par_iter()
             .map(|z| {
                 let mut m = 0.0;
-                for idx in self.index(0, 0, z)..self.index(0, 0, z + 1) {
-                    m += 1.0 + lattice::moments(&self.populations(idx)).0;
-                }
+                self.for_each_in_plane(z, |_, f| m += 1.0 + lattice::moments(f).0);
                 m
             })
             .collect();
@@ -707,12 +726,12 @@ impl<S: Storage> Fluid<S> {
             .into_par_iter()
             .map(|z| {
                 let mut p = [0.0; 3];
-                for idx in self.index(0, 0, z)..self.index(0, 0, z + 1) {
-                    let j = lattice::moments(&self.populations(idx)).1;
+                self.for_each_in_plane(z, |_, f| {
+                    let j = lattice::moments(f).1;
                     for a in 0..3 {
                         p[a] += j[a];
                     }
-                }
+                });
                 p
             })
             .collect();
@@ -728,17 +747,20 @@ impl<S: Storage> Fluid<S> {
             .into_par_iter()
             .map(|z| {
                 let mut best = (0.0f64, self.index(0, 0, z));
-                for idx in self.index(0, 0, z)..self.index(0, 0, z + 1) {
-                    let u = self.velocity(idx);
+                let mut bad = None;
+                self.for_each_in_plane(z, |idx, f| {
+                    let u = self.density_velocity_of(idx, f).1;
                     let s = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
                     if !s.is_finite() {
-                        return (f64::INFINITY, idx);
-                    }
-                    if s > best.0 {
+                        bad = bad.or(Some(idx));
+                    } else if s > best.0 {
                         best = (s, idx);
                     }
+                });
+                match bad {
+                    Some(idx) => (f64::INFINITY, idx),
+                    None => best,
                 }
-                best
             })
             .collect();
         per_plane
@@ -758,13 +780,17 @@ impl<S: Storage> Fluid<S> {
     pub fn fields(&self) -> (Vec<f64>, Vec<[f64; 3]>) {
         let mut rho = vec![0.0; self.cells()];
         let mut u = vec![[0.0; 3]; self.cells()];
-        rho.par_iter_mut()
-            .zip(u.par_iter_mut())
+        let plane = self.nx * self.ny;
+        rho.par_chunks_mut(plane)
+            .zip(u.par_chunks_mut(plane))
             .enumerate()
-            .for_each(|(idx, (r, v))| {
-                let (rr, vv) = self.density_velocity(idx);
-                *r = rr;
-                *v = vv;
+            .for_each(|(z, (r, v))| {
+                let idx0 = self.index(0, 0, z);
+                self.for_each_in_plane(z, |idx, f| {
+                    let (rr, vv) = self.density_velocity_of(idx, f);
+                    r[idx - idx0] = rr;
+                    v[idx - idx0] = vv;
+                });
             });
         (rho, u)
     }
@@ -786,16 +812,19 @@ impl<S: Storage> Fluid<S> {
         let n = self.cells();
         let mut out = Vec::with_capacity(Q * n * S::BYTES);
         if self.swapped {
-            for i in 0..Q {
-                for z in 0..self.nz {
-                    for y in 0..self.ny {
-                        for x in 0..self.nx {
-                            self.f[self.slot(i, x, y, z)].write_le(&mut out);
+            let mut buf = vec![0.0; Q * self.nx];
+            let mut rows: Vec<Vec<u8>> = (0..Q).map(|_| Vec::with_capacity(n * S::BYTES)).collect();
+            for z in 0..self.nz {
+                for y in 0..self.ny {
+                    self.canonical_row(y, z, &mut buf);
+                    for (i, r) in rows.iter_mut().enumerate() {
+                        for v in &buf[i * self.nx..(i + 1) * self.nx] {
+                            S::store(*v).write_le(r);
                         }
                     }
                 }
             }
-            return out;
+            return rows.concat();
         }
         for i in 0..Q {
             for row in 0..self.ny * self.nz {
