@@ -8,9 +8,11 @@
 //! this solver AA is the better fit: every second step is purely local (aligned vector loads and
 //! stores, no neighbour, no periodic wrap), and the other one has exactly the access pattern of
 //! the two-lattice pull kernel with its stores redirected to the slots it loaded from, so the
-//! two patterns share one kernel and the same per-cell arithmetic. The esoteric twist makes
-//! every step read half of the directions at x + 1 (unaligned loads and wrap fix-ups in every
-//! step) in exchange for a single step shape, which the row kernel does not need.
+//! two patterns share one kernel and the same per-cell arithmetic. The esoteric twist keeps
+//! the directions with a positive component at the neighbour in that direction, so every step
+//! reads and writes some of them at x + 1 (unaligned accesses and wrap fix-ups in every step)
+//! and rows at y + 1, z + 1, in exchange for a single step shape, which the row kernel does not
+//! need.
 //!
 //! **Layouts.** Slot (i, x) is element x of direction array i. The *canonical* layout is the
 //! one of the two-lattice scheme: slot (i, x) holds the post-collision population f*_i(x).
@@ -37,10 +39,15 @@
 //! is summed in the same order: the wall stress of every step is bitwise the two-lattice one.
 //!
 //! **Observables.** In the swapped layout the canonical f*_k(x) is found at slot (k̄, x + c_k),
-//! or at slot (k, x) if x + c_k is beyond a wall ([`Fluid::slot`]); populations, velocity,
-//! density, mass, momentum, fields, export and `set_populations` go through that mapping, so
-//! they see the canonical state after any number of steps. The step velocity kept for the
-//! immersed boundary is written by the collision, as with two lattices.
+//! or at slot (k, x) if x + c_k is beyond a wall (`Fluid::slot`); populations, velocity,
+//! density and `set_populations` go through that mapping cell by cell, mass, momentum,
+//! max_speed, fields and export a whole row at a time (`Fluid::canonical_row`), so they all
+//! see the canonical state after any number of steps. The step velocity kept for the immersed
+//! boundary is written by the collision, as with two lattices.
+//!
+//! **Row padding.** The local step computes whole cache lines, the padding lanes of a row
+//! included, and gives them no force; nothing else writes the padding in this pattern, so it
+//! stays exactly at rest (zero) and the kernel needs no lane gather there.
 //!
 //! **Traffic.** Each step loads and stores the 19 slots of every cell once, in cache lines that
 //! were just read: 2·19 values per cell, no write-allocate and no streaming stores needed, and
