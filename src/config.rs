@@ -656,6 +656,26 @@ mod tests {
     }
 
     #[test]
+    fn streaming_defaults_to_two_lattice_accepts_aa_and_names_the_allowed_values() {
+        use crate::fluid::Streaming;
+        let l = parse(BASE, "t.toml", &[]).unwrap();
+        assert_eq!(l.config.domain.streaming, Streaming::TwoLattice);
+        let l = parse(BASE, "t.toml", &["domain.streaming=aa".into()]).unwrap();
+        assert_eq!(l.config.domain.streaming, Streaming::Aa);
+        let l = parse(BASE, "t.toml", &["domain.streaming=\"two-lattice\"".into()]).unwrap();
+        assert_eq!(l.config.domain.streaming, Streaming::TwoLattice);
+        let bad = BASE.replace("tau = 0.8", "tau = 0.8\nstreaming = \"ab\"");
+        let e = parse(&bad, "t.toml", &[]).unwrap_err().0;
+        assert!(
+            e.contains("domain.streaming")
+                && e.contains("line 4")
+                && e.contains("`two-lattice`")
+                && e.contains("`aa`"),
+            "{e}"
+        );
+    }
+
+    #[test]
     fn errors_name_the_key_and_line() {
         let bad = BASE.replace("tau = 0.8", "tau = 0.5");
         let e = parse(&bad, "t.toml", &[]).unwrap_err().0;
@@ -713,27 +733,6 @@ mod tests {
         let bad = BASE.replace("steps = 100", "steps = 100\nduration = 3.0");
         let e = parse(&bad, "t.toml", &[]).unwrap_err().0;
         assert!(e.contains("exactly one"), "{e}");
-
-        let bad = BASE.replace("tau = 0.8", "tau = 0.8\nstreaming = \"ab\"");
-        let e = parse(&bad, "t.toml", &[]).unwrap_err().0;
-        assert!(
-            e.contains("domain.streaming")
-                && e.contains("line 4")
-                && e.contains("`two-lattice`")
-                && e.contains("`aa`"),
-            "{e}"
-        );
-    }
-
-    #[test]
-    fn streaming_defaults_to_two_lattice_and_accepts_aa() {
-        use crate::fluid::Streaming;
-        let l = parse(BASE, "t.toml", &[]).unwrap();
-        assert_eq!(l.config.domain.streaming, Streaming::TwoLattice);
-        let l = parse(BASE, "t.toml", &["domain.streaming=aa".into()]).unwrap();
-        assert_eq!(l.config.domain.streaming, Streaming::Aa);
-        let l = parse(BASE, "t.toml", &["domain.streaming=\"two-lattice\"".into()]).unwrap();
-        assert_eq!(l.config.domain.streaming, Streaming::TwoLattice);
     }
 
     /// Random edits of valid configurations (bytes replaced, inserted, deleted; lines
