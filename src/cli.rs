@@ -131,8 +131,8 @@ pub enum Command {
         size: [usize; 3],
         #[arg(long, value_enum, default_value = "f64")]
         precision: Precision,
-        /// Streaming pattern: two lattices (pull) or the in-place AA pattern.
-        #[arg(long, value_enum, default_value = "two-lattice")]
+        /// Streaming pattern: the in-place AA pattern (the runs' default) or two lattices (pull).
+        #[arg(long, value_enum, default_value = "aa")]
         streaming: StreamingArg,
         #[arg(long, default_value_t = 50)]
         steps: usize,

@@ -8,7 +8,7 @@
 //! tau = 1.0               # BGK relaxation time, > 1/2
 //! boundary_z = "walls"    # "walls" (moving half-way bounce-back) or "periodic"
 //! precision = "f64"       # population storage: "f64" or "f32" (shifted)
-//! streaming = "two-lattice" # "two-lattice" (pull) or "aa" (in place, one lattice); same results
+//! streaming = "aa"       # "aa" (in place, one lattice, the default) or "two-lattice"; same results
 //!
 //! [flow]
 //! reynolds = 0.01         # Re = γ̇R²/ν (needs [capsule] radius), or give shear_rate instead
@@ -74,10 +74,14 @@ pub struct Domain {
     pub boundary_z: BoundaryZ,
     #[serde(default = "default_precision")]
     pub precision: Precision,
-    /// Streaming pattern ([`crate::fluid::Streaming`]): `"two-lattice"` or `"aa"` (in place,
-    /// half the memory); bitwise the same results, and checkpoints resume in either.
-    #[serde(default)]
+    /// Streaming pattern ([`crate::fluid::Streaming`]): `"aa"` (in place, half the memory and
+    /// faster: the default) or `"two-lattice"`; bitwise the same results, and checkpoints
+    /// resume in either.
+    #[serde(default = "default_streaming")]
     pub streaming: crate::fluid::Streaming,
+}
+fn default_streaming() -> crate::fluid::Streaming {
+    crate::fluid::Streaming::Aa
 }
 fn default_boundary() -> BoundaryZ {
     BoundaryZ::Walls
@@ -713,10 +717,10 @@ mod tests {
     }
 
     #[test]
-    fn streaming_defaults_to_two_lattice_accepts_aa_and_names_the_allowed_values() {
+    fn streaming_defaults_to_aa_accepts_two_lattice_and_names_the_allowed_values() {
         use crate::fluid::Streaming;
         let l = parse(BASE, "t.toml", &[]).unwrap();
-        assert_eq!(l.config.domain.streaming, Streaming::TwoLattice);
+        assert_eq!(l.config.domain.streaming, Streaming::Aa);
         let l = parse(BASE, "t.toml", &["domain.streaming=aa".into()]).unwrap();
         assert_eq!(l.config.domain.streaming, Streaming::Aa);
         let l = parse(BASE, "t.toml", &["domain.streaming=\"two-lattice\"".into()]).unwrap();
