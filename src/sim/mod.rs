@@ -40,15 +40,19 @@ pub fn build_fluid(l: &Loaded, d: &Derived) -> Box<dyn FluidSolver> {
     fl
 }
 
-/// Writes `config.resolved.toml`: every input (after overrides) and every derived value.
+/// Writes `config.resolved.toml`: every input (after overrides), the whole configuration with
+/// every default filled in, and every derived value.
 pub fn write_resolved(dir: &Path, l: &Loaded, d: &Derived) -> Result<()> {
     let mut doc = toml::Table::new();
     doc.insert("input".into(), toml::Value::Table(l.table.clone()));
+    let effective = toml::Value::try_from(&l.config).context("serialising the configuration")?;
+    doc.insert("effective".into(), effective);
     let derived = toml::Value::try_from(d).context("serialising derived values")?;
     doc.insert("derived".into(), derived);
     let text = format!(
         "# Resolved configuration written by capsflow {}: [input] is the configuration as run (with\n\
-         # --set overrides applied), [derived] the lattice values computed from it (lattice units).\n{}",
+         # --set overrides applied), [effective] the same with every default filled in, [derived]\n\
+         # the lattice values computed from it (lattice units).\n{}",
         env!("CARGO_PKG_VERSION"),
         toml::to_string_pretty(&doc)?
     );
