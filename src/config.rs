@@ -252,19 +252,22 @@ pub struct Ibm {
 #[serde(deny_unknown_fields)]
 pub struct Contact {
     /// Interaction range δ0 in Δx (the paper: 1).
-    #[serde(default = "default_one")]
+    #[serde(default = "default_contact_range")]
     pub range: f64,
     /// Strength ε̄ in units of k_S (the paper, after Aouane et al. 2021: 100/3).
     #[serde(default = "default_contact_strength")]
     pub strength: f64,
 }
+fn default_contact_range() -> f64 {
+    crate::contact::PAPER_RANGE
+}
 fn default_contact_strength() -> f64 {
-    100.0 / 3.0
+    crate::contact::PAPER_STRENGTH_PER_KS
 }
 impl Default for Contact {
     fn default() -> Self {
         Contact {
-            range: 1.0,
+            range: default_contact_range(),
             strength: default_contact_strength(),
         }
     }

@@ -25,12 +25,17 @@ pub struct ContactParams {
     pub strength: f64,
 }
 
+/// The paper's interaction range δ0 (Δx).
+pub const PAPER_RANGE: f64 = 1.0;
+/// The paper's strength ε̄ in units of k_S (after Aouane et al. 2021).
+pub const PAPER_STRENGTH_PER_KS: f64 = 100.0 / 3.0;
+
 impl ContactParams {
     /// The paper's choice: δ0 = 1 Δx, ε̄ = (100/3) k_S.
     pub fn paper(k_s: f64) -> Self {
         Self {
-            range: 1.0,
-            strength: 100.0 / 3.0 * k_s,
+            range: PAPER_RANGE,
+            strength: PAPER_STRENGTH_PER_KS * k_s,
         }
     }
 

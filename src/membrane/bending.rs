@@ -83,39 +83,57 @@ fn points(x: &[[f64; 3]], v: &[u32; 4]) -> [[f64; 3]; 4] {
     v.map(|i| x[i as usize])
 }
 
-/// Signed dihedral angle at the edge a→b of the hinge with corners p = [a, b, c, d]: the angle
-/// between the outward normals of (a, b, c) and (b, a, d), positive where the surface is convex.
+/// The unnormalised outward normals n_A = e × (c − a), n_B = (d − a) × e of the hinge's two
+/// faces, the edge e = b − a and the signed dihedral angle θ, for corners p = [a, b, c, d].
+struct HingeGeometry {
+    e: [f64; 3],
+    na: [f64; 3],
+    nb: [f64; 3],
+    theta: f64,
+}
+
 #[inline]
-pub fn dihedral(p: &[[f64; 3]; 4]) -> f64 {
+fn geometry(p: &[[f64; 3]; 4]) -> HingeGeometry {
     let [a, b, c, d] = *p;
     let e = sub3(b, a);
     let na = cross(e, sub3(c, a));
     let nb = cross(sub3(d, a), e);
     // sin θ |na||nb| = (na × nb)·ê: positive on a convex ridge.
     let s = dot(cross(na, nb), e) / norm3(e);
-    let co = dot(na, nb);
-    s.atan2(co)
+    HingeGeometry {
+        e,
+        na,
+        nb,
+        theta: s.atan2(dot(na, nb)),
+    }
+}
+
+/// Signed dihedral angle at the edge a→b of the hinge with corners p = [a, b, c, d]: the angle
+/// between the outward normals of (a, b, c) and (b, a, d), positive where the surface is convex.
+#[inline]
+pub fn dihedral(p: &[[f64; 3]; 4]) -> f64 {
+    geometry(p).theta
+}
+
+/// The hinge energy k_b [1 − cos(θ − θ⁰)].
+#[inline]
+fn hinge_energy(k_b: f64, h: &Hinge, theta: f64) -> f64 {
+    k_b * (1.0 - (theta - h.theta0).cos())
 }
 
 /// Energy and forces (added to `out`) of one hinge, k_b [1 − cos(θ − θ⁰)].
 #[inline]
 fn hinge_forces(k_b: f64, h: &Hinge, p: &[[f64; 3]; 4], out: &mut [[f64; 3]; 4]) -> f64 {
-    let [a, b, c, d] = *p;
-    let e = sub3(b, a);
+    let HingeGeometry { e, na, nb, theta } = geometry(p);
+    let [a, _, c, d] = *p;
     let e2 = dot(e, e);
     let le = e2.sqrt();
-    let na = cross(e, sub3(c, a));
-    let nb = cross(sub3(d, a), e);
-    let (la2, lb2) = (dot(na, na), dot(nb, nb));
-    let s = dot(cross(na, nb), e) / le;
-    let theta = s.atan2(dot(na, nb));
-    let dth = theta - h.theta0;
     // |na| = 2 area_A = h_c |e|  ⇒  n̂_A / h_c = na |e| / |na|².
-    let gc = scale3(na, -le / la2);
-    let gd = scale3(nb, -le / lb2);
+    let gc = scale3(na, -le / dot(na, na));
+    let gd = scale3(nb, -le / dot(nb, nb));
     let tc = dot(sub3(c, a), e) / e2;
     let td = dot(sub3(d, a), e) / e2;
-    let k = -k_b * dth.sin();
+    let k = -k_b * (theta - h.theta0).sin();
     for i in 0..3 {
         let ga = -(1.0 - tc) * gc[i] - (1.0 - td) * gd[i];
         let gb = -tc * gc[i] - td * gd[i];
@@ -124,7 +142,7 @@ fn hinge_forces(k_b: f64, h: &Hinge, p: &[[f64; 3]; 4], out: &mut [[f64; 3]; 4])
         out[2][i] += k * gc[i];
         out[3][i] += k * gd[i];
     }
-    k_b * (1.0 - dth.cos())
+    hinge_energy(k_b, h, theta)
 }
 
 /// k_b of the dihedral model for the Helfrich modulus κ: k_b = 2√3 κ (module docs).
@@ -159,7 +177,7 @@ pub fn add_bending_forces(
 pub fn bending_energy(k_b: f64, hinges: &[Hinge], x: &[[f64; 3]]) -> f64 {
     hinges
         .iter()
-        .map(|h| k_b * (1.0 - (dihedral(&points(x, &h.v)) - h.theta0).cos()))
+        .map(|h| hinge_energy(k_b, h, dihedral(&points(x, &h.v))))
         .sum()
 }
 
