@@ -18,11 +18,12 @@ const CAPSULE: &str = "[domain]\nsize = [24, 24, 24]\nprecision = \"f32\"\n[flow
 [capsule]\nradius = 4.0\nmesh = 6\ncapillary = 0.2\nboussinesq = 1.0\ncentres = [[11.5, 11.5, 11.5]]\n\
 [run]\nduration = 2.0\noutput_every = 0.1\ncheckpoint_every = 0.5\n[stability]\nmax_mach = 0.2\n";
 
-const KEYS: [&str; 25] = [
+const KEYS: [&str; 26] = [
     "domain.size",
     "domain.tau",
     "domain.boundary_z",
     "domain.precision",
+    "domain.streaming",
     "flow.reynolds",
     "flow.shear_rate",
     "flow.initial",
@@ -157,10 +158,16 @@ proptest! {
         check_config(&toml_ish, &[])?;
     }
 
+    /// Byte edits of a valid file, with and without overrides of odd values on top.
     #[test]
-    fn config_parser_on_mutated_configurations(base in configs(), e in edits()) {
+    fn config_parser_on_mutated_configurations(
+        base in configs(),
+        e in edits(),
+        sets in prop::collection::vec((prop::sample::select(KEYS.to_vec()), toml_value()), 0..3),
+    ) {
         let text = String::from_utf8_lossy(&apply(base.as_bytes().to_vec(), &e)).into_owned();
-        check_config(&text, &[])?;
+        let sets: Vec<String> = sets.iter().map(|(k, v)| format!("{k}={v}")).collect();
+        check_config(&text, &sets)?;
     }
 
     #[test]
@@ -374,5 +381,28 @@ proptest! {
             payload
         };
         let _ = Checkpoint::from_bytes(&b);
+    }
+
+    /// A valid checkpoint with a few payload bytes changed (often inside the section lengths)
+    /// and possibly cut short, then sealed again with a correct length and checksum, so that
+    /// the section parser itself meets the damage: an error or a checkpoint, never a panic.
+    #[test]
+    fn resealed_damaged_checkpoints_never_panic(
+        damage in prop::collection::vec((0usize..120, any::<u8>()), 1..4),
+        cut in prop::option::of(any::<usize>()),
+    ) {
+        const HEADER: usize = 24; // magic, version, CRC-32, payload length (io::checkpoint)
+        let mut d = checkpoint().to_bytes();
+        for (k, v) in damage {
+            d[HEADER + k] = v;
+        }
+        if let Some(c) = cut {
+            d.truncate(HEADER + c % (d.len() - HEADER));
+        }
+        let crc = crc32fast::hash(&d[HEADER..]);
+        d[12..16].copy_from_slice(&crc.to_le_bytes());
+        let len = (d.len() - HEADER) as u64;
+        d[16..24].copy_from_slice(&len.to_le_bytes());
+        let _ = Checkpoint::from_bytes(&d);
     }
 }

@@ -414,40 +414,6 @@ mod tests {
         assert!(Checkpoint::from_bytes(&h).is_err());
     }
 
-    /// Random garbage, and random damage behind a recomputed (valid) checksum so that the
-    /// section parser itself is exercised: errors or a checkpoint, never a panic.
-    #[test]
-    fn fuzzed_inputs_never_panic() {
-        use rand::{RngExt, SeedableRng};
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
-        let good = sample().to_bytes();
-        for _ in 0..3000 {
-            let n = rng.random_range(0..200);
-            let junk: Vec<u8> = (0..n).map(|_| rng.random()).collect();
-            let _ = Checkpoint::from_bytes(&junk);
-            let mut with_magic = MAGIC.to_vec();
-            with_magic.extend_from_slice(&junk);
-            let _ = Checkpoint::from_bytes(&with_magic);
-            // Damage a few payload bytes (often inside the length fields) and re-seal it.
-            let mut d = good.clone();
-            for _ in 0..rng.random_range(1..4) {
-                let k = rng.random_range(HEADER..HEADER + 120);
-                d[k] = rng.random();
-            }
-            let cut = if rng.random_bool(0.3) {
-                rng.random_range(HEADER..d.len())
-            } else {
-                d.len()
-            };
-            d.truncate(cut);
-            let crc = crc32fast::hash(&d[HEADER..]);
-            d[12..16].copy_from_slice(&crc.to_le_bytes());
-            let len = (d.len() - HEADER) as u64;
-            d[16..24].copy_from_slice(&len.to_le_bytes());
-            let _ = Checkpoint::from_bytes(&d);
-        }
-    }
-
     #[test]
     fn writes_atomically_keeps_the_last_three_and_falls_back() {
         let dir = std::env::temp_dir().join(format!("capsflow-ckpt-{}", std::process::id()));
