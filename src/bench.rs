@@ -210,3 +210,73 @@ pub fn bench_coupled(
         interpolate_ms: per(times.interpolate),
     })
 }
+
+/// Result of `capsflow bench` on several ranks (`mpirun -np K capsflow bench ...`): the
+/// distributed fluid step ([`crate::parallel::DistributedFluid`]), as rank 0 measured it.
+#[derive(Debug, Clone, Serialize)]
+pub struct DistributedFluidBench {
+    pub size: [usize; 3],
+    pub precision: String,
+    pub ranks: usize,
+    /// Rayon threads of each rank.
+    pub threads_per_rank: usize,
+    pub steps: usize,
+    pub ms_per_step: f64,
+    /// Whole-lattice cell updates per second over all ranks.
+    pub mlups: f64,
+    /// Rank 0's halo exchange per step (packing, transfer, unpacking), in ms, and its share of
+    /// the step.
+    pub halo_ms_per_step: f64,
+    pub halo_fraction: f64,
+    /// Bytes rank 0 sends per step (two planes of 5 populations, in f64).
+    pub halo_bytes_per_step: u64,
+    /// Rows (y) of rank 0's slab.
+    pub rows_per_rank: usize,
+}
+
+/// Times `steps` distributed fluid steps on the ranks of `comm` (the set-up of
+/// [`bench_fluid`]: moving walls, a force on every row), after 4 untimed ones.
+pub fn bench_fluid_distributed<S: Storage>(
+    comm: std::sync::Arc<dyn crate::parallel::Comm>,
+    size: [usize; 3],
+    steps: usize,
+) -> Result<DistributedFluidBench, String> {
+    use crate::sim::FluidSolver;
+    let uw = 1e-3;
+    let ranks = comm.size();
+    let boundary = ZBoundary::Walls {
+        bottom: [-uw, 0.0, 0.0],
+        top: [uw, 0.0, 0.0],
+    };
+    let mut fl = crate::parallel::DistributedFluid::<S>::new(comm.clone(), size, 1.0, boundary)?;
+    fl.init_couette(2.0 * uw / size[2] as f64);
+    fl.force_field().set_uniform(Some([1e-9, 0.0, 0.0]));
+    for _ in 0..4 {
+        fl.step();
+    }
+    comm.max_i64(0);
+    let (h0, b0) = fl.halo_cost();
+    let t = Instant::now();
+    for _ in 0..steps {
+        fl.step();
+    }
+    comm.max_i64(0);
+    let dt = t.elapsed().as_secs_f64();
+    let (h1, b1) = fl.halo_cost();
+    let cells = (size[0] * size[1] * size[2]) as f64;
+    let ms = dt / steps as f64 * 1e3;
+    let halo_ms = (h1 - h0) / steps as f64 * 1e3;
+    Ok(DistributedFluidBench {
+        size,
+        precision: S::NAME.into(),
+        ranks,
+        threads_per_rank: rayon::current_num_threads(),
+        steps,
+        ms_per_step: ms,
+        mlups: cells * steps as f64 / dt / 1e6,
+        halo_ms_per_step: halo_ms,
+        halo_fraction: halo_ms / ms,
+        halo_bytes_per_step: (b1 - b0) / steps as u64,
+        rows_per_rank: fl.rows().len(),
+    })
+}

@@ -177,6 +177,9 @@ fn parse_size(s: &str) -> Result<[usize; 3], String> {
 /// After a run stopped early: says where its checkpoint is and how to continue; a signal ends
 /// the process with the shell's status for it (128 + signal number).
 fn report_stop(outcome: &Outcome, dir: &std::path::Path) {
+    if !crate::parallel::is_root() {
+        return;
+    }
     if let Outcome::Stopped {
         step,
         signal,
@@ -360,6 +363,33 @@ pub fn main() -> Result<()> {
             ..
         } => {
             init_threads(threads)?;
+            if let Some(comm) = crate::parallel::world() {
+                let r = match precision {
+                    Precision::F64 => {
+                        crate::bench::bench_fluid_distributed::<f64>(comm, size, steps)
+                    }
+                    Precision::F32 => {
+                        crate::bench::bench_fluid_distributed::<f32>(comm, size, steps)
+                    }
+                }
+                .map_err(anyhow::Error::msg)?;
+                if !crate::parallel::is_root() {
+                    return Ok(());
+                }
+                if json {
+                    println!("{}", serde_json::to_string(&r)?);
+                } else {
+                    println!(
+                        "distributed fluid step {}x{}x{} {} on {} ranks x {} threads ({} rows each): \
+                         {:.2} ms/step, {:.1} MLUPS; halo exchange {:.3} ms/step ({:.1} % of the step), \
+                         {} B sent per rank and step",
+                        r.size[0], r.size[1], r.size[2], r.precision, r.ranks, r.threads_per_rank,
+                        r.rows_per_rank, r.ms_per_step, r.mlups, r.halo_ms_per_step,
+                        100.0 * r.halo_fraction, r.halo_bytes_per_step
+                    );
+                }
+                return Ok(());
+            }
             let bw = crate::bench::bandwidth_probe(5);
             let s = streaming.into();
             let r = match precision {

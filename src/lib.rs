@@ -14,6 +14,7 @@ pub mod ibm;
 pub mod io;
 pub mod lattice;
 pub mod membrane;
+pub mod parallel;
 pub mod placement;
 pub mod render;
 pub mod shape;

@@ -1,6 +1,24 @@
 fn main() {
+    // With the feature `mpi`, every process initialises MPI; a launch on several ranks
+    // (`mpirun -np K capsflow run ...`) makes the run distributed. An error on any rank ends
+    // them all (the others would wait forever in the next collective).
+    #[cfg(feature = "mpi")]
+    let mpi = capsflow::parallel::mpi_comm::initialize().map(|(session, comm)| {
+        let comm = std::sync::Arc::new(comm);
+        capsflow::parallel::set_world(Some(comm.clone()));
+        (session, comm)
+    });
     if let Err(e) = capsflow::cli::main() {
-        eprintln!("error: {e:#}");
+        match capsflow::parallel::world() {
+            Some(c) if c.rank() > 0 => eprintln!("error (rank {}): {e:#}", c.rank()),
+            _ => eprintln!("error: {e:#}"),
+        }
+        #[cfg(feature = "mpi")]
+        if let Some((_, comm)) = &mpi {
+            if capsflow::parallel::world().is_some() {
+                comm.abort(1);
+            }
+        }
         std::process::exit(1);
     }
 }

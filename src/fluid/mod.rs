@@ -31,11 +31,13 @@
 
 pub mod aa;
 pub mod force;
+pub mod stats;
 pub mod storage;
 
 use crate::lattice::{self, Num, C, CF, OPP, Q, W};
 pub use force::ForceField;
 use rayon::prelude::*;
+pub use stats::{FieldStats, RowStats};
 pub use storage::Storage;
 use storage::{stream_fence, AlignedBuf, RowLane};
 
@@ -113,6 +115,7 @@ pub struct Fluid<S: Storage> {
     pub force: ForceField,
     steps: u64,
     wall: WallExchange,
+    wall_rows: Vec<WallExchange>,
     /// The velocity u of the last step in the cells of forced rows, as the collision computed
     /// it (dense index, the three components of a cell together: one cache line serves the
     /// interpolation of a stencil row), when kept ([`Fluid::keep_step_velocity`]).
@@ -171,6 +174,7 @@ impl<S: Storage> Fluid<S> {
             force: ForceField::new(nx, ny, nz),
             steps: 0,
             wall: WallExchange::default(),
+            wall_rows: vec![WallExchange::default(); ny],
             step_u: None,
             step_u_at: u64::MAX,
         }
@@ -383,7 +387,7 @@ impl<S: Storage> Fluid<S> {
         let this = &*self;
         let rows = this.rows_per_block();
         let per_plane = this.ny.div_ceil(rows);
-        let exchanges: Vec<WallExchange> = (0..this.nz * per_plane)
+        let exchanges: Vec<(usize, Vec<WallExchange>)> = (0..this.nz * per_plane)
             .into_par_iter()
             .map_init(
                 || vec![0.0f64; Q * this.nx * rows],
@@ -391,7 +395,11 @@ impl<S: Storage> Fluid<S> {
                     let z = task / per_plane;
                     let y0 = (task % per_plane) * rows;
                     let y1 = (y0 + rows).min(this.ny);
-                    let mut ex = WallExchange::default();
+                    let mut ex = if this.plane_touches_wall(z) {
+                        vec![WallExchange::default(); y1 - y0]
+                    } else {
+                        Vec::new()
+                    };
                     // (The whole wrapper is captured, not its raw-pointer field.)
                     let src = { src }.0 as *const S;
                     // SAFETY: each task reads and writes only the slots of its own rows: in
@@ -412,18 +420,30 @@ impl<S: Storage> Fluid<S> {
                         }
                     }
                     stream_fence();
-                    ex
+                    (y0, ex)
                 },
             )
             .collect();
-        let mut wall = WallExchange::default();
-        for ex in &exchanges {
-            for a in 0..3 {
-                wall.bottom[a] += ex.bottom[a];
-                wall.top[a] += ex.top[a];
+        // Per row y: the bottom links of plane 0 and the top links of plane nz − 1.
+        let mut rows = vec![WallExchange::default(); self.ny];
+        for (y0, ex) in &exchanges {
+            for (r, e) in rows[*y0..].iter_mut().zip(ex) {
+                for a in 0..3 {
+                    r.bottom[a] += e.bottom[a];
+                    r.top[a] += e.top[a];
+                }
             }
         }
-        self.wall = wall;
+        self.wall = sum_wall_rows(&rows);
+        self.wall_rows = rows;
+    }
+
+    /// The momentum exchanged with the walls in the last step, per lattice row y (the links of
+    /// cells (·, y, 0) with the bottom wall and of (·, y, nz − 1) with the top), each summed
+    /// in x order and direction order; [`Self::wall_exchange`] is their sum in y order
+    /// ([`sum_wall_rows`]).
+    pub fn wall_rows(&self) -> &[WallExchange] {
+        &self.wall_rows
     }
 
     /// Does plane z have links through a wall?
@@ -599,7 +619,7 @@ impl<S: Storage> Fluid<S> {
         src: *const S,
         dst: SharedMut<S>,
         vel: Option<SharedMut<[f64; 3]>>,
-        ex: &mut WallExchange,
+        ex: &mut [WallExchange],
     ) {
         let (nx, ny, nz, pitch) = (self.nx, self.ny, self.nz, self.pitch);
         // The buffer is dense (rows of nx); memory rows are `pitch` apart.
@@ -615,20 +635,26 @@ impl<S: Storage> Fluid<S> {
             if let Some(uw) = self.wall_of(zs) {
                 // Half-way bounce-back with Ladd's moving-wall term.
                 let ladd = 6.0 * W[i] * (CF[i][0] * uw[0] + CF[i][1] * uw[1] + CF[i][2] * uw[2]);
-                let mut sum = 0.0;
                 for y in y0..y1 {
                     let src = read(OPP[i], mem_row(y, z));
+                    let mut sum = 0.0;
                     for (o, s) in out[(y - y0) * nx..][..nx].iter_mut().zip(src) {
                         let fo = s.load();
                         *o = fo + ladd;
                         sum += fo + *o;
                     }
-                }
-                // Momentum to the wall per link: c_ī (f*_ī + f_i), unshifted: + 2 w_i each.
-                let m = sum + 2.0 * W[i] * len as f64;
-                let acc = if zs < 0 { &mut ex.bottom } else { &mut ex.top };
-                for a in 0..3 {
-                    acc[a] -= CF[i][a] * m;
+                    // Momentum to the wall per link: c_ī (f*_ī + f_i), unshifted: + 2 w_i
+                    // each; summed per row (the canonical order of [`Self::wall_rows`]).
+                    let m = sum + 2.0 * W[i] * nx as f64;
+                    let row = &mut ex[y - y0];
+                    let acc = if zs < 0 {
+                        &mut row.bottom
+                    } else {
+                        &mut row.top
+                    };
+                    for a in 0..3 {
+                        acc[a] -= CF[i][a] * m;
+                    }
                 }
                 continue;
             }
@@ -707,65 +733,46 @@ impl<S: Storage> Fluid<S> {
         }
     }
 
-    /// Total mass Σρ, summed per plane and then in plane order (thread-count independent).
+    /// One [`RowStats`] for each lattice row r = y + ny z in `rows`, scanned in parallel (each
+    /// row in x order, from its canonical populations read a whole row at a time).
+    pub fn row_stats(&self, rows: std::ops::Range<usize>) -> Vec<RowStats> {
+        let nx = self.nx;
+        rows.into_par_iter()
+            .map_init(
+                || vec![0.0; Q * nx],
+                |buf, r| {
+                    let (y, z) = (r % self.ny, r / self.ny);
+                    self.canonical_row(y, z, buf);
+                    let idx0 = self.index(0, y, z);
+                    RowStats::scan(nx, |x| {
+                        let f: [f64; Q] = std::array::from_fn(|k| buf[k * nx + x]);
+                        (f, self.force.get(idx0 + x))
+                    })
+                },
+            )
+            .collect()
+    }
+
+    /// Mass, momentum, speed and density extremes of the whole lattice in the canonical order
+    /// of [`stats`] (thread-count independent).
+    pub fn stats(&self) -> FieldStats {
+        FieldStats::combine(self.nx, &self.row_stats(0..self.ny * self.nz))
+    }
+
+    /// Total mass Σρ ([`Self::stats`]).
     pub fn mass(&self) -> f64 {
-        let per_plane: Vec<f64> = (0..self.nz)
-            .into_par_iter()
-            .map(|z| {
-                let mut m = 0.0;
-                self.for_each_in_plane(z, |_, f| m += 1.0 + lattice::moments(f).0);
-                m
-            })
-            .collect();
-        per_plane.iter().sum()
+        self.stats().mass
     }
 
     /// Total stored momentum Σ_x Σ_i c_i f*_i (post-collision, i.e. including this step's force).
     pub fn momentum(&self) -> [f64; 3] {
-        let per_plane: Vec<[f64; 3]> = (0..self.nz)
-            .into_par_iter()
-            .map(|z| {
-                let mut p = [0.0; 3];
-                self.for_each_in_plane(z, |_, f| {
-                    let j = lattice::moments(f).1;
-                    for a in 0..3 {
-                        p[a] += j[a];
-                    }
-                });
-                p
-            })
-            .collect();
-        per_plane.iter().fold([0.0; 3], |acc, p| {
-            [acc[0] + p[0], acc[1] + p[1], acc[2] + p[2]]
-        })
+        self.stats().momentum
     }
 
     /// Largest speed |u| over the lattice and the cell where it occurs; NaN anywhere is
     /// reported as an infinite speed at the first such cell.
     pub fn max_speed(&self) -> (f64, usize) {
-        let per_plane: Vec<(f64, usize)> = (0..self.nz)
-            .into_par_iter()
-            .map(|z| {
-                let mut best = (0.0f64, self.index(0, 0, z));
-                let mut bad = None;
-                self.for_each_in_plane(z, |idx, f| {
-                    let u = self.density_velocity_of(idx, f).1;
-                    let s = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
-                    if !s.is_finite() {
-                        bad = bad.or(Some(idx));
-                    } else if s > best.0 {
-                        best = (s, idx);
-                    }
-                });
-                match bad {
-                    Some(idx) => (f64::INFINITY, idx),
-                    None => best,
-                }
-            })
-            .collect();
-        per_plane
-            .into_iter()
-            .fold((0.0, 0), |a, b| if b.0 > a.0 { b } else { a })
+        self.stats().max_speed
     }
 
     /// Wall shear stresses (top, bottom) from the momentum exchanged in the last step:
@@ -793,6 +800,129 @@ impl<S: Storage> Fluid<S> {
                 });
             });
         (rho, u)
+    }
+
+    /// Density and velocity of the cells of rows y ∈ `ys` (every z), in the order (z, y, x):
+    /// a y-slab of [`Self::fields`].
+    pub fn fields_of_rows(&self, ys: std::ops::Range<usize>) -> (Vec<f64>, Vec<[f64; 3]>) {
+        let (nx, h) = (self.nx, ys.len());
+        let mut rho = vec![0.0; nx * h * self.nz];
+        let mut u = vec![[0.0; 3]; nx * h * self.nz];
+        let mut buf = vec![0.0; Q * nx];
+        for z in 0..self.nz {
+            for (k, y) in ys.clone().enumerate() {
+                self.canonical_row(y, z, &mut buf);
+                let idx0 = self.index(0, y, z);
+                let o = nx * (k + h * z);
+                for x in 0..nx {
+                    let f: [f64; Q] = std::array::from_fn(|d| buf[d * nx + x]);
+                    (rho[o + x], u[o + x]) = self.density_velocity_of(idx0 + x, &f);
+                }
+            }
+        }
+        (rho, u)
+    }
+
+    /// Appends the stored populations of directions `dirs` in rows y (every z) to `out`, in
+    /// the order (direction, z, x): what a neighbour in y pulls from this plane. Two lattices
+    /// only (the AA pattern's swapped layout keeps them elsewhere).
+    pub fn y_plane_out(&self, y: usize, dirs: &[usize], out: &mut Vec<f64>) {
+        assert!(
+            !self.swapped,
+            "y_plane_out: the lattice is in the AA swapped layout"
+        );
+        for &i in dirs {
+            for z in 0..self.nz {
+                let start = i * self.stride + self.pitch * (y + self.ny * z);
+                out.extend(self.f[start..start + self.nx].iter().map(|v| v.load()));
+            }
+        }
+    }
+
+    /// Overwrites directions `dirs` of rows y with values laid out as [`Self::y_plane_out`]
+    /// writes them (exact: they came from the same storage precision).
+    pub fn y_plane_in(&mut self, y: usize, dirs: &[usize], data: &[f64]) {
+        assert!(
+            !self.swapped,
+            "y_plane_in: the lattice is in the AA swapped layout"
+        );
+        assert_eq!(
+            data.len(),
+            dirs.len() * self.nz * self.nx,
+            "y_plane_in: wrong length"
+        );
+        let mut chunks = data.chunks_exact(self.nx);
+        for &i in dirs {
+            for z in 0..self.nz {
+                let start = i * self.stride + self.pitch * (y + self.ny * z);
+                let src = chunks.next().expect("length checked");
+                for (d, v) in self.f[start..start + self.nx].iter_mut().zip(src) {
+                    *d = S::store(*v);
+                }
+            }
+        }
+    }
+
+    /// The stored populations of rows y ∈ `ys` (every z) as little-endian bytes in the
+    /// storage precision, in the order (direction, z, y, x): a y-slab of
+    /// [`Self::export_populations`], in canonical form.
+    pub fn export_rows(&self, ys: std::ops::Range<usize>) -> Vec<u8> {
+        let nx = self.nx;
+        let mut out = Vec::with_capacity(Q * nx * ys.len() * self.nz * S::BYTES);
+        let mut buf = vec![0.0; Q * nx];
+        let mut per_dir: Vec<Vec<u8>> = vec![Vec::new(); Q];
+        for z in 0..self.nz {
+            for y in ys.clone() {
+                self.canonical_row(y, z, &mut buf);
+                for (i, r) in per_dir.iter_mut().enumerate() {
+                    for v in &buf[i * nx..(i + 1) * nx] {
+                        S::store(*v).write_le(r);
+                    }
+                }
+            }
+        }
+        for r in per_dir {
+            out.extend(r);
+        }
+        out
+    }
+
+    /// Restores rows y ∈ `ys` from bytes laid out as [`Self::export_rows`] writes them; the
+    /// lattice must be in the canonical layout (two lattices, or AA after an even step).
+    pub fn import_rows(&mut self, ys: std::ops::Range<usize>, bytes: &[u8]) -> Result<(), String> {
+        if self.swapped {
+            return Err("import_rows: the lattice is in the AA swapped layout".into());
+        }
+        let (nx, h) = (self.nx, ys.len());
+        let expected = Q * nx * h * self.nz * S::BYTES;
+        if bytes.len() != expected {
+            return Err(format!(
+                "population slab has {} bytes, expected {expected}",
+                bytes.len()
+            ));
+        }
+        let mut chunks = bytes.chunks_exact(nx * S::BYTES);
+        for i in 0..Q {
+            for z in 0..self.nz {
+                for y in ys.clone() {
+                    let start = i * self.stride + self.pitch * (y + self.ny * z);
+                    let src = chunks.next().expect("length checked");
+                    for (d, b) in self.f[start..start + nx]
+                        .iter_mut()
+                        .zip(src.chunks_exact(S::BYTES))
+                    {
+                        *d = S::read_le(b);
+                    }
+                }
+            }
+        }
+        self.step_u_at = u64::MAX;
+        Ok(())
+    }
+
+    /// Sets the step counter (a distributed fluid restoring its slab from a checkpoint).
+    pub fn set_steps(&mut self, steps: u64) {
+        self.steps = steps;
     }
 
     /// The raw shifted population arrays (direction-major, `stride` apart, rows `pitch` long
@@ -869,6 +999,19 @@ impl<S: Storage> Fluid<S> {
         self.step_u_at = u64::MAX;
         Ok(())
     }
+}
+
+/// The sum of per-row wall exchanges in row order: the canonical total of
+/// [`Fluid::wall_exchange`], the same however the rows were computed or split between ranks.
+pub fn sum_wall_rows<'a>(rows: impl IntoIterator<Item = &'a WallExchange>) -> WallExchange {
+    let mut wall = WallExchange::default();
+    for r in rows {
+        for a in 0..3 {
+            wall.bottom[a] += r.bottom[a];
+            wall.top[a] += r.top[a];
+        }
+    }
+    wall
 }
 
 /// (x − c_x) mod nx for 0 ≤ x < nx, without a division.

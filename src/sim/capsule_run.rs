@@ -295,6 +295,13 @@ pub fn run_capsules_from(
     ck: Option<Checkpoint>,
     opts: &RunOptions,
 ) -> Result<Outcome> {
+    if let Some(c) = crate::parallel::world() {
+        anyhow::bail!(
+            "capsules cannot run on {} ranks yet: distributed runs are fluid-only for now \
+             (run capsule configurations on one rank, with threads)",
+            c.size()
+        );
+    }
     let d = Derived::from_config(&l.config);
     let config = config_text(l, ck.as_ref())?;
     let mut sys = build(l, &d, base)?;

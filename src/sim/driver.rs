@@ -109,7 +109,8 @@ pub fn drive(
     first: u64,
     opts: &RunOptions,
 ) -> Result<Outcome> {
-    if first == 0 {
+    let root = crate::parallel::is_root();
+    if first == 0 && root {
         // A fresh run into a used folder: checkpoints of an earlier run must not be resumed.
         if let Ok(old) = checkpoint::list(&checkpoint_dir(dir)) {
             for (_, p) in old {
@@ -124,7 +125,7 @@ pub fn drive(
                 .with_context(|| format!("removing the old {}", diag.display()))?;
         }
     }
-    let bar = progress_bar(d.steps, opts.quiet);
+    let bar = progress_bar(d.steps, opts.quiet || !root);
     bar.set_position(first.saturating_sub(1));
     let t0 = std::time::Instant::now();
     let cells = st.cells() as f64;
@@ -146,15 +147,20 @@ pub fn drive(
         if d.vtk_every_steps > 0 && step.is_multiple_of(d.vtk_every_steps) {
             st.snapshot(step)?;
         }
-        let signal = pending_signal();
+        // All ranks of a distributed run stop at the same step.
+        let signal = crate::parallel::agree_signal(pending_signal());
         let stop = step < d.steps && (signal.is_some() || opts.stop_at == Some(step));
         let scheduled = ck_every > 0 && (step.is_multiple_of(ck_every) || step == d.steps);
         if stop || scheduled {
             st.sync_outputs()?;
-            let path = st
-                .checkpoint(step)
-                .write(&checkpoint_dir(dir))
-                .with_context(|| format!("writing the checkpoint of step {step}"))?;
+            // Collective (the populations are gathered); rank 0 writes it.
+            let ck = st.checkpoint(step);
+            let path = if root {
+                ck.write(&checkpoint_dir(dir))
+                    .with_context(|| format!("writing the checkpoint of step {step}"))?
+            } else {
+                checkpoint_dir(dir)
+            };
             if stop {
                 bar.finish_and_clear();
                 return Ok(Outcome::Stopped {
@@ -183,6 +189,11 @@ fn diagnose(st: &mut dyn Stepper, dir: &Path, e: anyhow::Error) -> anyhow::Error
         problems.push(format!("syncing the outputs: {se:#}"));
     }
     let diag = diagnostic_dir(dir);
+    if !crate::parallel::is_root() {
+        // The stepper's gathers are collective; rank 0 writes the files.
+        let _ = st.diagnostic(&diag);
+        return inst.into();
+    }
     let written = std::fs::create_dir_all(&diag)
         .with_context(|| format!("creating {}", diag.display()))
         .and_then(|()| st.diagnostic(&diag))

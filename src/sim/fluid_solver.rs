@@ -1,7 +1,7 @@
 //! The fluid behind a trait object, so the storage precision is a run-time choice.
 
 use crate::config::{KernelKind, Precision};
-use crate::fluid::{Fluid, ForceField, Storage, Streaming, ZBoundary};
+use crate::fluid::{FieldStats, Fluid, ForceField, Storage, Streaming, ZBoundary};
 use crate::ibm::{self, Grid};
 
 /// What the run loop and the immersed boundary need from the fluid.
@@ -10,13 +10,13 @@ pub trait FluidSolver: Send + Sync {
     fn size(&self) -> [usize; 3];
     fn cells(&self) -> usize;
     fn index(&self, x: usize, y: usize, z: usize) -> usize;
-    fn velocity(&self, idx: usize) -> [f64; 3];
-    /// Density and physical velocity of a cell ([`Fluid::density_velocity`]).
-    fn density_velocity(&self, idx: usize) -> (f64, [f64; 3]);
     fn force_field(&mut self) -> &mut ForceField;
     fn init_couette(&mut self, shear_rate: f64);
     fn init_rest(&mut self);
     fn init_uniform(&mut self, u: [f64; 3]);
+    /// Mass, momentum, speed and density extremes in the canonical order of
+    /// [`crate::fluid::stats`].
+    fn stats(&self) -> FieldStats;
     fn mass(&self) -> f64;
     fn momentum(&self) -> [f64; 3];
     fn max_speed(&self) -> (f64, usize);
@@ -49,12 +49,6 @@ impl<S: Storage> FluidSolver for Fluid<S> {
     fn index(&self, x: usize, y: usize, z: usize) -> usize {
         Fluid::index(self, x, y, z)
     }
-    fn velocity(&self, idx: usize) -> [f64; 3] {
-        Fluid::velocity(self, idx)
-    }
-    fn density_velocity(&self, idx: usize) -> (f64, [f64; 3]) {
-        Fluid::density_velocity(self, idx)
-    }
     fn force_field(&mut self) -> &mut ForceField {
         &mut self.force
     }
@@ -66,6 +60,9 @@ impl<S: Storage> FluidSolver for Fluid<S> {
     }
     fn init_uniform(&mut self, u: [f64; 3]) {
         Fluid::init_uniform(self, u)
+    }
+    fn stats(&self) -> FieldStats {
+        Fluid::stats(self)
     }
     fn mass(&self) -> f64 {
         Fluid::mass(self)

@@ -12,6 +12,7 @@ use crate::fluid::ZBoundary;
 use crate::io::checkpoint::Checkpoint;
 use crate::io::csv::CsvWriter;
 use crate::io::vtk::{self, Array};
+use crate::parallel::is_root;
 use crate::units::Derived;
 use anyhow::{Context, Result};
 pub use driver::{Outcome, RunOptions};
@@ -20,6 +21,16 @@ use std::path::Path;
 
 /// Builds the fluid of a configuration, initialised as asked.
 pub fn build_fluid(l: &Loaded, d: &Derived) -> Box<dyn FluidSolver> {
+    build_fluid_on(l, d, None).expect("a serial fluid always builds")
+}
+
+/// [`build_fluid`] as this rank's slab of a distributed run when `comm` is given
+/// ([`crate::parallel`]); an error when the lattice cannot be split between its ranks.
+pub fn build_fluid_on(
+    l: &Loaded,
+    d: &Derived,
+    comm: Option<std::sync::Arc<dyn crate::parallel::Comm>>,
+) -> Result<Box<dyn FluidSolver>> {
     let c = &l.config;
     let boundary = match c.domain.boundary_z {
         BoundaryZ::Walls => ZBoundary::Walls {
@@ -29,7 +40,13 @@ pub fn build_fluid(l: &Loaded, d: &Derived) -> Box<dyn FluidSolver> {
         BoundaryZ::Periodic => ZBoundary::Periodic,
     };
     let dom = &c.domain;
-    let mut fl = new_fluid_with(dom.precision, dom.streaming, dom.size, dom.tau, boundary);
+    let mut fl = match comm {
+        None => new_fluid_with(dom.precision, dom.streaming, dom.size, dom.tau, boundary),
+        Some(comm) => {
+            crate::parallel::distributed_fluid(comm, dom.precision, dom.size, dom.tau, boundary)
+                .map_err(anyhow::Error::msg)?
+        }
+    };
     match c.flow.initial {
         Initial::Couette if d.shear_rate > 0.0 => fl.init_couette(d.shear_rate),
         _ => fl.init_rest(),
@@ -37,12 +54,15 @@ pub fn build_fluid(l: &Loaded, d: &Derived) -> Box<dyn FluidSolver> {
     if c.flow.body_force != [0.0; 3] {
         fl.force_field().set_uniform(Some(c.flow.body_force));
     }
-    fl
+    Ok(fl)
 }
 
 /// Writes `config.resolved.toml`: every input (after overrides), the whole configuration with
 /// every default filled in, and every derived value.
 pub fn write_resolved(dir: &Path, l: &Loaded, d: &Derived) -> Result<()> {
+    if !is_root() {
+        return Ok(());
+    }
     let mut doc = toml::Table::new();
     doc.insert("input".into(), toml::Value::Table(l.table.clone()));
     let effective = toml::Value::try_from(&l.config).context("serialising the configuration")?;
@@ -62,11 +82,17 @@ pub fn write_resolved(dir: &Path, l: &Loaded, d: &Derived) -> Result<()> {
 }
 
 /// The fluid's outputs of a run: `fluid.csv` and the `fluid.pvd` series of `.vti` snapshots.
+/// In a distributed run only rank 0 holds the files; every rank takes part in the scans and
+/// gathers they are written from.
 pub struct FluidOutput {
+    files: Option<FluidFiles>,
+    m0: f64,
+}
+
+struct FluidFiles {
     csv: CsvWriter,
     series: vtk::Series,
     vtk_dir: std::path::PathBuf,
-    m0: f64,
 }
 
 impl FluidOutput {
@@ -81,29 +107,40 @@ impl FluidOutput {
 
     /// Creates the files in `dir`; the initial mass of `fl` is the reference for the drift check.
     pub fn create(dir: &Path, d: &Derived, fl: &dyn FluidSolver) -> Result<Self> {
+        let m0 = fl.mass();
+        if !is_root() {
+            return Ok(Self { files: None, m0 });
+        }
         let vtk_dir = dir.join("vtk");
         if d.vtk_every_steps > 0 {
             std::fs::create_dir_all(&vtk_dir)?;
         }
         Ok(Self {
-            csv: CsvWriter::create(&dir.join("fluid.csv"), &Self::COLUMNS)?,
-            series: vtk::Series::new(dir.join("fluid.pvd")),
-            vtk_dir,
-            m0: fl.mass(),
+            files: Some(FluidFiles {
+                csv: CsvWriter::create(&dir.join("fluid.csv"), &Self::COLUMNS)?,
+                series: vtk::Series::new(dir.join("fluid.pvd")),
+                vtk_dir,
+            }),
+            m0,
         })
     }
 
     /// Reopens the outputs of a run resumed after `step` (rows and snapshots after it are
     /// dropped); `m0` is the initial mass of the original run.
     pub fn resume(dir: &Path, m0: f64, step: u64) -> Result<Self> {
+        if !is_root() {
+            return Ok(Self { files: None, m0 });
+        }
         let vtk_dir = dir.join("vtk");
         std::fs::create_dir_all(&vtk_dir)?;
         Ok(Self {
-            csv: CsvWriter::resume(&dir.join("fluid.csv"), &Self::COLUMNS, step)
-                .context("reopening fluid.csv")?,
-            series: vtk::Series::resume(dir.join("fluid.pvd"), step)
-                .context("reopening fluid.pvd")?,
-            vtk_dir,
+            files: Some(FluidFiles {
+                csv: CsvWriter::resume(&dir.join("fluid.csv"), &Self::COLUMNS, step)
+                    .context("reopening fluid.csv")?,
+                series: vtk::Series::resume(dir.join("fluid.pvd"), step)
+                    .context("reopening fluid.pvd")?,
+                vtk_dir,
+            }),
             m0,
         })
     }
@@ -115,7 +152,10 @@ impl FluidOutput {
 
     /// Forces `fluid.csv` to disk.
     pub fn sync(&mut self) -> Result<()> {
-        self.csv.sync().context("syncing fluid.csv")
+        match &mut self.files {
+            Some(f) => f.csv.sync().context("syncing fluid.csv"),
+            None => Ok(()),
+        }
     }
 
     /// Writes the row of `step`; returns the scan of the lattice it came from, for
@@ -128,14 +168,16 @@ impl FluidOutput {
     ) -> Result<stability::FluidScan> {
         let scan = stability::scan_fluid(fl);
         let (top, bottom) = fl.wall_shear_stress();
-        self.csv.row(&[
-            step as f64,
-            d.time_of(step),
-            scan.mass,
-            scan.max_speed,
-            top,
-            bottom,
-        ])?;
+        if let Some(f) = &mut self.files {
+            f.csv.row(&[
+                step as f64,
+                d.time_of(step),
+                scan.mass,
+                scan.max_speed,
+                top,
+                bottom,
+            ])?;
+        }
         Ok(scan)
     }
 
@@ -154,8 +196,14 @@ impl FluidOutput {
     /// Writes a `.vti` snapshot and adds it to the series.
     pub fn snapshot(&mut self, fl: &dyn FluidSolver, d: &Derived, step: u64) -> Result<()> {
         let name = format!("fluid_{step:09}.vti");
-        write_fluid_vti(fl, &self.vtk_dir.join(&name))?;
-        self.series.push(d.time_of(step), &format!("vtk/{name}"))?;
+        match &mut self.files {
+            Some(f) => {
+                write_fluid_vti(fl, &f.vtk_dir.join(&name))?;
+                f.series.push(d.time_of(step), &format!("vtk/{name}"))?;
+            }
+            // The gather of the fields is collective.
+            None => write_fluid_vti(fl, Path::new(""))?,
+        }
         Ok(())
     }
 }
@@ -182,12 +230,14 @@ pub fn run_fluid_from(
     opts: &RunOptions,
 ) -> Result<Outcome> {
     let d = Derived::from_config(&l.config);
-    let mut fl = build_fluid(l, &d);
+    let mut fl = build_fluid_on(l, &d, crate::parallel::world())?;
     let config = config_text(l, ck.as_ref())?;
     let (out, first) = match &ck {
         None => {
-            std::fs::create_dir_all(dir)
-                .with_context(|| format!("creating output folder {}", dir.display()))?;
+            if is_root() {
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("creating output folder {}", dir.display()))?;
+            }
             write_resolved(dir, l, &d)?;
             (FluidOutput::create(dir, &d, &*fl)?, 0)
         }
@@ -281,9 +331,13 @@ pub fn fluid_checkpoint(
     }
 }
 
-/// Density and velocity as a `.vti`.
+/// Density and velocity as a `.vti` (collective in a distributed run: every rank calls it, rank
+/// 0 writes).
 pub fn write_fluid_vti(fl: &dyn FluidSolver, path: &Path) -> Result<()> {
     let (rho, u) = fl.fields();
+    if !is_root() {
+        return Ok(());
+    }
     let u: Vec<f32> = u.iter().flatten().map(|&v| v as f32).collect();
     vtk::write_vti(
         path,

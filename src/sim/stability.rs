@@ -347,73 +347,20 @@ pub struct FluidScan {
     pub mass: f64,
 }
 
-#[derive(Clone, Copy)]
-struct PlaneScan {
-    speed: (f64, usize),
-    rho_min: (f64, usize),
-    rho_max: (f64, usize),
-    non_finite: Option<(usize, f64, f64)>,
-}
-
-/// Scans the lattice, in parallel over planes (the result does not depend on the thread
-/// count: planes are combined in order, ties go to the lower index).
+/// Scans the lattice ([`FluidSolver::stats`]: rows in parallel, combined in index order, so
+/// the result depends neither on the thread count nor on the number of MPI ranks; ties go to
+/// the lower index).
 pub fn scan_fluid(fl: &dyn FluidSolver) -> FluidScan {
-    let [_, _, nz] = fl.size();
-    let planes: Vec<PlaneScan> = (0..nz)
-        .into_par_iter()
-        .map(|z| {
-            let first = fl.index(0, 0, z);
-            let mut s = PlaneScan {
-                speed: (0.0, first),
-                rho_min: (f64::INFINITY, first),
-                rho_max: (f64::NEG_INFINITY, first),
-                non_finite: None,
-            };
-            for idx in first..fl.index(0, 0, z) + fl.size()[0] * fl.size()[1] {
-                let (rho, u) = fl.density_velocity(idx);
-                let speed = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
-                if !(rho.is_finite() && speed.is_finite()) {
-                    s.non_finite = Some((idx, rho, speed));
-                    s.speed = (f64::INFINITY, idx);
-                    break;
-                }
-                if speed > s.speed.0 {
-                    s.speed = (speed, idx);
-                }
-                if rho < s.rho_min.0 {
-                    s.rho_min = (rho, idx);
-                }
-                if rho > s.rho_max.0 {
-                    s.rho_max = (rho, idx);
-                }
-            }
-            s
-        })
-        .collect();
-    let mut out = FluidScan {
+    let s = fl.stats();
+    FluidScan {
         size: fl.size(),
-        max_speed: 0.0,
-        max_speed_cell: 0,
-        rho_min: (f64::INFINITY, 0),
-        rho_max: (f64::NEG_INFINITY, 0),
-        non_finite: None,
-        mass: fl.mass(),
-    };
-    for p in planes {
-        if p.speed.0 > out.max_speed {
-            (out.max_speed, out.max_speed_cell) = p.speed;
-        }
-        if p.rho_min.0 < out.rho_min.0 {
-            out.rho_min = p.rho_min;
-        }
-        if p.rho_max.0 > out.rho_max.0 {
-            out.rho_max = p.rho_max;
-        }
-        if out.non_finite.is_none() {
-            out.non_finite = p.non_finite;
-        }
+        max_speed: s.max_speed.0,
+        max_speed_cell: s.max_speed.1,
+        rho_min: s.rho_min,
+        rho_max: s.rho_max,
+        non_finite: s.non_finite,
+        mass: s.mass,
     }
-    out
 }
 
 fn cell(size: [usize; 3], index: usize) -> Location {

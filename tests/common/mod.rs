@@ -2,6 +2,8 @@
 
 #![allow(dead_code)] // each test crate uses a subset
 
+pub mod distributed;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

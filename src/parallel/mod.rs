@@ -1,0 +1,41 @@
+//! Distributed runs (issue 8): the lattice split into y-slabs over ranks ([`YSlabs`]), halo
+//! exchange and canonical reductions ([`DistributedFluid`]), over a transport ([`Comm`]): MPI
+//! with the cargo feature `mpi` (`mpirun -np K capsflow run ...`), or in-process thread ranks
+//! ([`ThreadComm`]) for the tests.
+//!
+//! A distributed run gives bitwise the results of a serial run, on any number of ranks: every
+//! number is computed by the same arithmetic in the same order, only on another rank
+//! ([`decomposition`], [`crate::fluid::stats`]). Rank 0 writes every file; the others compute
+//! and take part in the collectives.
+//!
+//! Fluid-only runs are distributed; capsule runs on several ranks are refused with an error
+//! until the capsules are (owned by the rank holding their centroid, with ghost nodes).
+
+pub mod comm;
+pub mod decomposition;
+pub mod fluid;
+#[cfg(feature = "mpi")]
+pub mod mpi_comm;
+
+pub use comm::{agree_signal, is_root, set_world, world, Comm, ThreadComm};
+pub use decomposition::YSlabs;
+pub use fluid::DistributedFluid;
+
+use crate::config::Precision;
+use crate::fluid::ZBoundary;
+use crate::sim::FluidSolver;
+use std::sync::Arc;
+
+/// This rank's slab of the lattice, in the requested precision.
+pub fn distributed_fluid(
+    comm: Arc<dyn Comm>,
+    p: Precision,
+    size: [usize; 3],
+    tau: f64,
+    boundary: ZBoundary,
+) -> Result<Box<dyn FluidSolver>, String> {
+    Ok(match p {
+        Precision::F64 => Box::new(DistributedFluid::<f64>::new(comm, size, tau, boundary)?),
+        Precision::F32 => Box::new(DistributedFluid::<f32>::new(comm, size, tau, boundary)?),
+    })
+}

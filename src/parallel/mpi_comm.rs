@@ -1,0 +1,142 @@
+//! The MPI transport (feature `mpi`, the rsmpi crate over Open MPI): [`Comm`] on
+//! `MPI_COMM_WORLD`. MPI is initialised with `MPI_THREAD_FUNNELED`: rayon threads compute inside
+//! each rank, only the main thread calls MPI.
+
+use super::Comm;
+use mpi::datatype::PartitionMut;
+use mpi::point_to_point as p2p;
+use mpi::topology::SimpleCommunicator;
+use mpi::traits::*;
+use mpi::Count;
+
+/// Tags of the two directions of the ring exchange (with two ranks, rank − 1 = rank + 1).
+const TAG_UP: i32 = 11;
+const TAG_DOWN: i32 = 12;
+
+/// `MPI_COMM_WORLD` of an initialised MPI environment.
+pub struct MpiComm {
+    world: SimpleCommunicator,
+}
+
+// SAFETY: MPI is initialised with MPI_THREAD_FUNNELED and the communicator is only ever used by
+// the thread that initialised it (the run loop on the main thread); rayon's worker threads
+// never see it. Send + Sync are needed only because the fluid that holds it is shared with
+// those workers by reference.
+unsafe impl Send for MpiComm {}
+unsafe impl Sync for MpiComm {}
+
+/// Keeps MPI initialised; finalises it when dropped (at the end of `main`).
+pub struct MpiSession {
+    _universe: mpi::environment::Universe,
+}
+
+/// Initialises MPI; `None` when it is already initialised.
+pub fn initialize() -> Option<(MpiSession, MpiComm)> {
+    let (universe, _) = mpi::initialize_with_threading(mpi::Threading::Funneled)?;
+    let world = universe.world();
+    Some((
+        MpiSession {
+            _universe: universe,
+        },
+        MpiComm { world },
+    ))
+}
+
+impl MpiComm {
+    /// Ends every rank at once with `code` (an error on one rank would otherwise leave the
+    /// others waiting in the next collective).
+    pub fn abort(&self, code: i32) -> ! {
+        self.world.abort(code)
+    }
+
+    fn counts(&self, n: usize) -> Vec<Count> {
+        let mut counts = vec![0 as Count; self.world.size() as usize];
+        self.world.all_gather_into(&(n as Count), &mut counts[..]);
+        counts
+    }
+}
+
+fn displacements(counts: &[Count]) -> Vec<Count> {
+    counts
+        .iter()
+        .scan(0, |acc, &c| {
+            let d = *acc;
+            *acc += c;
+            Some(d)
+        })
+        .collect()
+}
+
+fn split<T: Clone>(buf: &[T], counts: &[Count]) -> Vec<Vec<T>> {
+    let mut out = Vec::with_capacity(counts.len());
+    let mut at = 0;
+    for &c in counts {
+        out.push(buf[at..at + c as usize].to_vec());
+        at += c as usize;
+    }
+    out
+}
+
+impl Comm for MpiComm {
+    fn rank(&self) -> usize {
+        self.world.rank() as usize
+    }
+    fn size(&self) -> usize {
+        self.world.size() as usize
+    }
+    fn ring_exchange(&self, to_prev: &[f64], to_next: &[f64]) -> (Vec<f64>, Vec<f64>) {
+        let n = self.world.size();
+        let r = self.world.rank();
+        let prev = self.world.process_at_rank((r + n - 1) % n);
+        let next = self.world.process_at_rank((r + 1) % n);
+        // Up: to the next rank, from the previous one (which sends a buffer as long as ours).
+        let mut from_prev = vec![0.0; to_next.len()];
+        p2p::send_receive_into_with_tags(to_next, &next, TAG_UP, &mut from_prev[..], &prev, TAG_UP);
+        let mut from_next = vec![0.0; to_prev.len()];
+        p2p::send_receive_into_with_tags(
+            to_prev,
+            &prev,
+            TAG_DOWN,
+            &mut from_next[..],
+            &next,
+            TAG_DOWN,
+        );
+        (from_prev, from_next)
+    }
+    fn all_gather(&self, local: &[f64]) -> Vec<Vec<f64>> {
+        let counts = self.counts(local.len());
+        let displs = displacements(&counts);
+        let total: Count = counts.iter().sum();
+        let mut buf = vec![0.0; total as usize];
+        {
+            let mut part = PartitionMut::new(&mut buf[..], &counts[..], &displs[..]);
+            self.world.all_gather_varcount_into(local, &mut part);
+        }
+        split(&buf, &counts)
+    }
+    fn gather_bytes(&self, local: &[u8]) -> Option<Vec<Vec<u8>>> {
+        let root = self.world.process_at_rank(0);
+        let n = local.len() as Count;
+        if self.world.rank() != 0 {
+            root.gather_into(&n);
+            root.gather_varcount_into(local);
+            return None;
+        }
+        let mut counts = vec![0 as Count; self.world.size() as usize];
+        root.gather_into_root(&n, &mut counts[..]);
+        let displs = displacements(&counts);
+        let total: Count = counts.iter().sum();
+        let mut buf = vec![0u8; total as usize];
+        {
+            let mut part = PartitionMut::new(&mut buf[..], &counts[..], &displs[..]);
+            root.gather_varcount_into_root(local, &mut part);
+        }
+        Some(split(&buf, &counts))
+    }
+    fn max_i64(&self, v: i64) -> i64 {
+        let mut out = 0i64;
+        self.world
+            .all_reduce_into(&v, &mut out, mpi::collective::SystemOperation::max());
+        out
+    }
+}

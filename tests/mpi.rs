@@ -1,0 +1,146 @@
+//! Distributed runs through `mpirun` (feature `mpi`; `.ci/run` installs Open MPI and runs
+//! `cargo test --release --features mpi --test mpi`). The binary is started on 1, 2 and 4 ranks
+//! (oversubscribed on a small machine) and every file it writes must be bitwise the serial
+//! run's; a run stopped on 2 ranks resumes on 1 and on 4 to the same files.
+#![cfg(feature = "mpi")]
+
+mod common;
+
+use capsflow::fluid::Fluid;
+use capsflow::io::checkpoint::Checkpoint;
+use capsflow::sim::driver;
+use common::distributed::{assert_same, copy_dir, files, perturbed, walls, SIZE};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+const CONFIG: &str = "[domain]\nsize = [20, 12, 10]\ntau = 0.8\nboundary_z = \"walls\"\n\n\
+[flow]\nshear_rate = 2e-3\ninitial = \"rest\"\nbody_force = [0.0, 2e-6, 1e-7]\n\n\
+[run]\nsteps = 300\noutput_every = 50\nvtk_every = 150\ncheckpoint_every = 100\n";
+
+fn root() -> PathBuf {
+    let d = std::env::temp_dir().join(format!("capsflow-mpi-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn fresh(name: &str) -> PathBuf {
+    let d = root().join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// `capsflow ARGS` on `ranks` MPI ranks (1: without mpirun), one thread each.
+fn capsflow(ranks: usize, args: &[&str]) -> Output {
+    let bin = env!("CARGO_BIN_EXE_capsflow");
+    let mut c = if ranks == 1 {
+        Command::new(bin)
+    } else {
+        let mut c = Command::new("mpirun");
+        c.args(["--oversubscribe", "-np", &ranks.to_string(), bin])
+            // Containers and CI run as root, which Open MPI refuses unless told.
+            .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
+            .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1");
+        c
+    };
+    let o = c
+        .args(args)
+        .args(["--quiet", "--threads", "1"])
+        .output()
+        .unwrap();
+    o
+}
+
+fn ok(o: Output, what: &str) {
+    assert!(
+        o.status.success(),
+        "{what}: {}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+fn run(ranks: usize, cfg: &Path, out: &Path, extra: &[&str]) {
+    let mut args = vec!["run", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    ok(capsflow(ranks, &args), &format!("run on {ranks} ranks"));
+}
+
+fn resume(ranks: usize, dir: &Path) {
+    ok(
+        capsflow(ranks, &["resume", dir.to_str().unwrap()]),
+        &format!("resume on {ranks} ranks"),
+    );
+}
+
+fn config_file() -> PathBuf {
+    let p = root().join("fluid.toml");
+    std::fs::write(&p, CONFIG).unwrap();
+    p
+}
+
+#[test]
+fn runs_on_two_and_four_ranks_write_bitwise_the_serial_files() {
+    let cfg = config_file();
+    let serial = fresh("serial");
+    run(1, &cfg, &serial, &[]);
+    let want = files(&serial);
+    for ranks in [2, 4] {
+        let dir = fresh(&format!("ranks-{ranks}"));
+        run(ranks, &cfg, &dir, &[]);
+        assert_same(&want, &files(&dir), &format!("{ranks} ranks"));
+    }
+}
+
+#[test]
+fn a_varied_flow_stopped_on_two_ranks_resumes_on_one_and_on_four_to_the_same_files() {
+    // A serial run's files up to step 100, its checkpoint replaced by a flow that varies along
+    // y (a uniform shear alone would hide a broken halo).
+    let cfg = config_file();
+    let base = fresh("varied-base");
+    run(1, &cfg, &base, &["--stop-at-step", "100"]);
+    let (path, mut ck) = driver::find_checkpoint(&base).unwrap();
+    ck.populations = perturbed::<f64>();
+    let mut probe = Fluid::<f64>::new(SIZE, 0.8, walls());
+    probe.set_raw_populations(&ck.populations, 0).unwrap();
+    ck.mass0 = probe.mass();
+    std::fs::remove_file(&path).unwrap();
+    Checkpoint::write(&ck, &driver::checkpoint_dir(&base)).unwrap();
+    // The whole continuation serially, and on 2 ranks stopped at 200 then resumed on 1 and 4.
+    let whole = fresh("varied-whole");
+    copy_dir(&base, &whole);
+    resume(1, &whole);
+    let mut want = files(&whole);
+    want.retain(|k, _| !k.starts_with("checkpoints"));
+    for later in [1, 4] {
+        let dir = fresh(&format!("varied-{later}"));
+        copy_dir(&base, &dir);
+        ok(
+            capsflow(
+                2,
+                &["resume", dir.to_str().unwrap(), "--stop-at-step", "200"],
+            ),
+            "resume on 2 ranks, stopping at 200",
+        );
+        resume(later, &dir);
+        let mut got = files(&dir);
+        got.retain(|k, _| !k.starts_with("checkpoints"));
+        assert_same(
+            &want,
+            &got,
+            &format!("stopped on 2 ranks, resumed on {later}"),
+        );
+    }
+}
+
+#[test]
+fn a_capsule_run_on_two_ranks_stops_with_a_clear_error_on_every_rank() {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/quick_capsule.toml");
+    let out = fresh("capsule");
+    let o = capsflow(
+        2,
+        &["run", p.to_str().unwrap(), "--out", out.to_str().unwrap()],
+    );
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("capsules cannot run on 2 ranks"), "{err}");
+}

@@ -1,0 +1,218 @@
+//! Distributed runs (issue 8) on in-process thread ranks ([`ThreadComm`]): the decomposition,
+//! halo exchange, gathered observables and checkpoints of an MPI run, checked in the default
+//! test suite. Every output file of a run on 2, 3 and 4 ranks must be bitwise the serial
+//! run's; a run checkpointed on 2 ranks must resume on 1 and on 4 ranks to the same files.
+//! (`tests/mpi.rs` repeats the comparison through `mpirun` with the feature `mpi`.)
+
+mod common;
+
+use capsflow::config::{self, Precision};
+use capsflow::fluid::{Fluid, Storage};
+use capsflow::io::checkpoint::Checkpoint;
+use capsflow::parallel::{self, ThreadComm};
+use capsflow::sim::driver::{self, RunOptions};
+use capsflow::sim::{run_fluid_from, Outcome};
+use common::distributed::{assert_same, copy_dir, files, perturbed, walls, SIZE};
+use std::path::{Path, PathBuf};
+
+/// Shear started from rest between walls, with a body force along y, so that the flow crosses
+/// the slab boundaries; 300 steps, rows every 50, snapshots every 150, checkpoints every 100.
+fn config(precision: &str) -> String {
+    format!(
+        "[domain]\nsize = [20, 12, 10]\ntau = 0.8\nboundary_z = \"walls\"\nprecision = \"{precision}\"\n\n\
+         [flow]\nshear_rate = 2e-3\ninitial = \"rest\"\nbody_force = [0.0, 2e-6, 1e-7]\n\n\
+         [run]\nsteps = 300\noutput_every = 50\nvtk_every = 150\ncheckpoint_every = 100\n"
+    )
+}
+
+fn fresh(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("capsflow-par-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn quiet(stop_at: Option<u64>) -> RunOptions {
+    RunOptions {
+        quiet: true,
+        stop_at,
+    }
+}
+
+/// Runs the configuration on `ranks` thread ranks (1: serial) into `dir`.
+fn run_on(ranks: usize, text: &str, dir: &Path, stop_at: Option<u64>) -> Outcome {
+    let l = config::parse(text, "test", &[]).unwrap();
+    let out = ThreadComm::run(ranks, |_| {
+        run_fluid_from(&l, dir, None, &quiet(stop_at)).expect("distributed run")
+    });
+    out.into_iter().next().unwrap()
+}
+
+fn resume_on(ranks: usize, dir: &Path) -> Outcome {
+    let out = ThreadComm::run(ranks, |_| {
+        driver::resume(dir, &quiet(None)).expect("resume")
+    });
+    out.into_iter().next().unwrap()
+}
+
+#[test]
+fn fluid_runs_on_two_three_and_four_ranks_write_bitwise_the_serial_files() {
+    for precision in ["f64", "f32"] {
+        let text = config(precision);
+        let serial = fresh(&format!("serial-{precision}"));
+        assert_eq!(run_on(1, &text, &serial, None), Outcome::Finished);
+        let reference = files(&serial);
+        assert!(reference.contains_key("fluid.csv") && reference.len() > 5);
+        for ranks in [2, 3, 4] {
+            let dir = fresh(&format!("r{ranks}-{precision}"));
+            assert_eq!(run_on(ranks, &text, &dir, None), Outcome::Finished);
+            assert_same(
+                &reference,
+                &files(&dir),
+                &format!("{precision}, {ranks} ranks"),
+            );
+            let _ = std::fs::remove_dir_all(&dir);
+        }
+        let _ = std::fs::remove_dir_all(&serial);
+    }
+}
+
+#[test]
+fn a_run_checkpointed_on_two_ranks_resumes_on_one_and_on_four_to_the_same_files() {
+    let text = config("f64");
+    let whole = fresh("whole");
+    run_on(1, &text, &whole, None);
+    let reference = files(&whole);
+    for resume_ranks in [1, 4] {
+        let dir = fresh(&format!("stopped-{resume_ranks}"));
+        let out = run_on(2, &text, &dir, Some(150));
+        assert!(matches!(out, Outcome::Stopped { step: 150, .. }), "{out:?}");
+        assert_eq!(resume_on(resume_ranks, &dir), Outcome::Finished);
+        let mut got = files(&dir);
+        // The stop wrote one checkpoint more than the uninterrupted run keeps (the last three).
+        got.retain(|k, _| !k.starts_with("checkpoints"));
+        let mut want = reference.clone();
+        want.retain(|k, _| !k.starts_with("checkpoints"));
+        assert_same(&want, &got, &format!("resumed on {resume_ranks} ranks"));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    let _ = std::fs::remove_dir_all(&whole);
+}
+
+#[test]
+fn a_lattice_too_thin_for_the_ranks_is_refused_with_what_fits() {
+    let text = config("f64").replace("[20, 12, 10]", "[20, 5, 10]");
+    let l = config::parse(&text, "test", &[]).unwrap();
+    let dir = fresh("thin");
+    let errs = ThreadComm::run(3, |_| {
+        run_fluid_from(&l, &dir, None, &quiet(None))
+            .map(|_| ())
+            .unwrap_err()
+            .to_string()
+    });
+    for e in errs {
+        assert!(e.contains("at most 2 ranks"), "{e}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// 40 steps of the perturbed flow between walls with a uniform force: populations, mass,
+/// momentum, extremes and wall stresses on 2–6 ranks against the serial fluid, bit for bit.
+fn slabs_match_the_serial_lattice<S: Storage>(p: Precision) {
+    let start = perturbed::<S>();
+    let force = Some([1e-6, -2e-6, 0.0]);
+    let mut serial = Fluid::<S>::new(SIZE, 0.8, walls());
+    serial.set_raw_populations(&start, 0).unwrap();
+    serial.force.set_uniform(force);
+    let mut want = Vec::new();
+    for _ in 0..40 {
+        serial.step();
+        want.push((serial.stats(), serial.wall_shear_stress()));
+    }
+    let want_pop = serial.export_populations();
+    for ranks in 2..=6 {
+        let got = ThreadComm::run(ranks, |_| {
+            let comm = parallel::world().expect("a group of several ranks");
+            let mut fl = parallel::distributed_fluid(comm, p, SIZE, 0.8, walls()).unwrap();
+            fl.import_populations(&start, 0).unwrap();
+            fl.force_field().set_uniform(force);
+            let mut obs = Vec::new();
+            for _ in 0..40 {
+                fl.step();
+                obs.push((fl.stats(), fl.wall_shear_stress()));
+            }
+            (obs, fl.export_populations())
+        });
+        for (rank, (obs, pop)) in got.into_iter().enumerate() {
+            for (step, (a, b)) in want.iter().zip(&obs).enumerate() {
+                // Bitwise: compare the bits (a NaN would differ from itself).
+                let bits = |s: &capsflow::fluid::FieldStats| {
+                    format!(
+                        "{:?}",
+                        (
+                            s.mass.to_bits(),
+                            s.momentum.map(f64::to_bits),
+                            s.max_speed.1,
+                            s.max_speed.0.to_bits(),
+                            s.rho_min.1,
+                            s.rho_max.1
+                        )
+                    )
+                };
+                assert_eq!(
+                    bits(&a.0),
+                    bits(&b.0),
+                    "{ranks} ranks, rank {rank}, step {step}"
+                );
+                assert_eq!(
+                    a.1 .0.to_bits(),
+                    b.1 .0.to_bits(),
+                    "{ranks} ranks, top wall"
+                );
+                assert_eq!(
+                    a.1 .1.to_bits(),
+                    b.1 .1.to_bits(),
+                    "{ranks} ranks, bottom wall"
+                );
+            }
+            if rank == 0 {
+                assert!(pop == want_pop, "{ranks} ranks: populations differ");
+            } else {
+                assert!(pop.is_empty(), "only rank 0 gathers the populations");
+            }
+        }
+    }
+}
+
+#[test]
+fn slabs_step_bitwise_like_the_serial_lattice_in_f64_and_f32() {
+    slabs_match_the_serial_lattice::<f64>(Precision::F64);
+    slabs_match_the_serial_lattice::<f32>(Precision::F32);
+}
+
+#[test]
+fn a_varied_flow_resumed_on_one_two_and_four_ranks_writes_the_same_files() {
+    // The files and the checkpoint of step 100 from a serial run, then the checkpoint's
+    // populations replaced by the perturbed flow, so the continuation varies along y.
+    let text = config("f64").replace("[20, 12, 10]", &format!("{SIZE:?}"));
+    let base = fresh("varied-base");
+    let out = run_on(1, &text, &base, Some(100));
+    assert!(matches!(out, Outcome::Stopped { step: 100, .. }), "{out:?}");
+    let (path, mut ck) = driver::find_checkpoint(&base).unwrap();
+    ck.populations = perturbed::<f64>();
+    let mut probe = Fluid::<f64>::new(SIZE, 0.8, walls());
+    probe.set_raw_populations(&ck.populations, 0).unwrap();
+    ck.mass0 = probe.mass();
+    std::fs::remove_file(&path).unwrap();
+    Checkpoint::write(&ck, &driver::checkpoint_dir(&base)).unwrap();
+    let mut results = Vec::new();
+    for ranks in [1, 2, 4] {
+        let dir = fresh(&format!("varied-{ranks}"));
+        copy_dir(&base, &dir);
+        assert_eq!(resume_on(ranks, &dir), Outcome::Finished);
+        results.push(files(&dir));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    assert_same(&results[0], &results[1], "2 ranks");
+    assert_same(&results[0], &results[2], "4 ranks");
+    let _ = std::fs::remove_dir_all(&base);
+}
