@@ -9,7 +9,9 @@ mod common;
 use capsflow::fluid::Fluid;
 use capsflow::io::checkpoint::Checkpoint;
 use capsflow::sim::driver;
-use common::distributed::{assert_same, copy_dir, files, perturbed, walls, SIZE};
+use common::distributed::{
+    assert_same, assert_same_as_serial, copy_dir, files, perturbed, walls, without_snapshots, SIZE,
+};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -87,7 +89,7 @@ fn runs_on_two_and_four_ranks_write_bitwise_the_serial_files() {
     for ranks in [2, 4] {
         let dir = fresh(&format!("ranks-{ranks}"));
         run(ranks, &cfg, &dir, &[]);
-        assert_same(&want, &files(&dir), &format!("{ranks} ranks"));
+        assert_same_as_serial(&want, &dir, SIZE, &format!("{ranks} ranks"));
     }
 }
 
@@ -109,8 +111,7 @@ fn a_varied_flow_stopped_on_two_ranks_resumes_on_one_and_on_four_to_the_same_fil
     let whole = fresh("varied-whole");
     copy_dir(&base, &whole);
     resume(1, &whole);
-    let mut want = files(&whole);
-    want.retain(|k, _| !k.starts_with("checkpoints"));
+    let want = without_snapshots(files(&whole));
     for later in [1, 4] {
         let dir = fresh(&format!("varied-{later}"));
         copy_dir(&base, &dir);
@@ -122,8 +123,7 @@ fn a_varied_flow_stopped_on_two_ranks_resumes_on_one_and_on_four_to_the_same_fil
             "resume on 2 ranks, stopping at 200",
         );
         resume(later, &dir);
-        let mut got = files(&dir);
-        got.retain(|k, _| !k.starts_with("checkpoints"));
+        let got = without_snapshots(files(&dir));
         assert_same(
             &want,
             &got,

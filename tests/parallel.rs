@@ -12,7 +12,9 @@ use capsflow::io::checkpoint::Checkpoint;
 use capsflow::parallel::{self, ThreadComm};
 use capsflow::sim::driver::{self, RunOptions};
 use capsflow::sim::{run_fluid_from, Outcome};
-use common::distributed::{assert_same, copy_dir, files, perturbed, walls, SIZE};
+use common::distributed::{
+    assert_same, assert_same_as_serial, copy_dir, files, perturbed, walls, without_snapshots, SIZE,
+};
 use std::path::{Path, PathBuf};
 
 /// Shear started from rest between walls, with a body force along y, so that the flow crosses
@@ -65,9 +67,10 @@ fn fluid_runs_on_two_three_and_four_ranks_write_bitwise_the_serial_files() {
         for ranks in [2, 3, 4] {
             let dir = fresh(&format!("r{ranks}-{precision}"));
             assert_eq!(run_on(ranks, &text, &dir, None), Outcome::Finished);
-            assert_same(
+            assert_same_as_serial(
                 &reference,
-                &files(&dir),
+                &dir,
+                SIZE,
                 &format!("{precision}, {ranks} ranks"),
             );
             let _ = std::fs::remove_dir_all(&dir);
@@ -87,11 +90,10 @@ fn a_run_checkpointed_on_two_ranks_resumes_on_one_and_on_four_to_the_same_files(
         let out = run_on(2, &text, &dir, Some(150));
         assert!(matches!(out, Outcome::Stopped { step: 150, .. }), "{out:?}");
         assert_eq!(resume_on(resume_ranks, &dir), Outcome::Finished);
-        let mut got = files(&dir);
-        // The stop wrote one checkpoint more than the uninterrupted run keeps (the last three).
-        got.retain(|k, _| !k.starts_with("checkpoints"));
-        let mut want = reference.clone();
-        want.retain(|k, _| !k.starts_with("checkpoints"));
+        // Snapshots mix .vti and .pvti (checked by the test above); the stop wrote one
+        // checkpoint more than the uninterrupted run keeps (the last three).
+        let got = without_snapshots(files(&dir));
+        let want = without_snapshots(reference.clone());
         assert_same(&want, &got, &format!("resumed on {resume_ranks} ranks"));
         let _ = std::fs::remove_dir_all(&dir);
     }
@@ -209,10 +211,12 @@ fn a_varied_flow_resumed_on_one_two_and_four_ranks_writes_the_same_files() {
         let dir = fresh(&format!("varied-{ranks}"));
         copy_dir(&base, &dir);
         assert_eq!(resume_on(ranks, &dir), Outcome::Finished);
-        results.push(files(&dir));
+        if ranks == 1 {
+            results.push(files(&dir));
+        } else {
+            assert_same_as_serial(&results[0], &dir, SIZE, &format!("{ranks} ranks"));
+        }
         let _ = std::fs::remove_dir_all(&dir);
     }
-    assert_same(&results[0], &results[1], "2 ranks");
-    assert_same(&results[0], &results[2], "4 ranks");
     let _ = std::fs::remove_dir_all(&base);
 }

@@ -145,6 +145,68 @@ pub fn write_vtp(
     )
 }
 
+/// One piece of a distributed image: the points of `extent` = [x0, x1, y0, y1, z0, z1]
+/// (inclusive) of a whole lattice of `whole` points, point data x-fastest over the piece.
+pub fn write_vti_piece(
+    path: &Path,
+    whole: [usize; 3],
+    extent: [usize; 6],
+    point_data: &[Array],
+) -> std::io::Result<()> {
+    let [nx, ny, nz] = whole;
+    let w = format!("0 {} 0 {} 0 {}", nx - 1, ny - 1, nz - 1);
+    let e = extent.map(|v| v.to_string()).join(" ");
+    let head = format!(
+        "<?xml version=\"1.0\"?>\n<VTKFile type=\"ImageData\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">\n\
+         <ImageData WholeExtent=\"{w}\" Origin=\"0 0 0\" Spacing=\"1 1 1\">\n<Piece Extent=\"{e}\">\n\
+         <PointData>\n{{ARRAYS:0}}</PointData>\n</Piece>\n"
+    );
+    write_appended(path, &head, &[point_data], "</ImageData>\n")
+}
+
+/// The `.pvti` master of a distributed image: the pieces (extent, file relative to the master)
+/// and the names, types and components of their point-data arrays (`arrays`' data unused).
+pub fn write_pvti(
+    path: &Path,
+    whole: [usize; 3],
+    pieces: &[([usize; 6], String)],
+    arrays: &[Array],
+) -> std::io::Result<()> {
+    let [nx, ny, nz] = whole;
+    let mut s = format!(
+        "<?xml version=\"1.0\"?>\n<VTKFile type=\"PImageData\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">\n\
+         <PImageData WholeExtent=\"0 {} 0 {} 0 {}\" GhostLevel=\"0\" Origin=\"0 0 0\" Spacing=\"1 1 1\">\n<PPointData>\n",
+        nx - 1,
+        ny - 1,
+        nz - 1
+    );
+    for a in arrays {
+        let (ty, name, nc) = match a {
+            Array::F64 {
+                name, components, ..
+            } => ("Float64", name, components),
+            Array::F32 {
+                name, components, ..
+            } => ("Float32", name, components),
+            Array::I64 {
+                name, components, ..
+            } => ("Int64", name, components),
+        };
+        s.push_str(&format!(
+            "<PDataArray type=\"{ty}\" Name=\"{name}\" NumberOfComponents=\"{nc}\"/>\n"
+        ));
+    }
+    s.push_str("</PPointData>\n");
+    for (e, file) in pieces {
+        let e = e.map(|v| v.to_string()).join(" ");
+        s.push_str(&format!("<Piece Extent=\"{e}\" Source=\"{file}\"/>\n"));
+    }
+    s.push_str("</PImageData>\n</VTKFile>\n");
+    let tmp = path.with_extension("pvti.tmp");
+    std::fs::write(&tmp, s)?;
+    std::fs::rename(tmp, path)
+}
+
 /// A `.pvd` collection: (time, file relative to the .pvd) entries, rewritten whole each time.
 pub struct Series {
     path: PathBuf,

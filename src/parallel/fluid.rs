@@ -216,6 +216,34 @@ impl<S: Storage> FluidSolver for DistributedFluid<S> {
         }
         (rho, u)
     }
+    fn piece_fields(&self) -> ([usize; 2], Vec<f64>, Vec<[f64; 3]>) {
+        let [nx, ny, nz] = self.size;
+        let rows = self.rows();
+        let h = rows.len();
+        let (rho, u) = self.local.fields_of_rows(self.interior());
+        // The next slab's first row, so that the pieces share their boundary points (the last
+        // slab ends at ny − 1: the periodic image of row 0 is not part of the whole extent).
+        let first: Vec<f64> = (0..nz)
+            .flat_map(|z| (0..nx).map(move |x| x + nx * h * z))
+            .flat_map(|k| [rho[k], u[k][0], u[k][1], u[k][2]])
+            .collect();
+        let (_, next) = self.comm.ring_exchange(&first, &first);
+        if rows.end == ny {
+            return ([rows.start, rows.end - 1], rho, u);
+        }
+        let (mut r2, mut u2) = (Vec::with_capacity(nx * (h + 1) * nz), Vec::new());
+        u2.reserve(nx * (h + 1) * nz);
+        for z in 0..nz {
+            let k = nx * h * z;
+            r2.extend_from_slice(&rho[k..k + nx * h]);
+            u2.extend_from_slice(&u[k..k + nx * h]);
+            for c in next[4 * nx * z..4 * nx * (z + 1)].chunks_exact(4) {
+                r2.push(c[0]);
+                u2.push([c[1], c[2], c[3]]);
+            }
+        }
+        ([rows.start, rows.end], r2, u2)
+    }
     fn steps(&self) -> u64 {
         self.local.steps()
     }

@@ -190,7 +190,9 @@ fn diagnose(st: &mut dyn Stepper, dir: &Path, e: anyhow::Error) -> anyhow::Error
     }
     let diag = diagnostic_dir(dir);
     if !crate::parallel::is_root() {
-        // The stepper's gathers are collective; rank 0 writes the files.
+        // The stepper's gathers are collective; every rank writes its snapshot piece, rank 0
+        // the rest.
+        let _ = std::fs::create_dir_all(&diag);
         let _ = st.diagnostic(&diag);
         return inst.into();
     }

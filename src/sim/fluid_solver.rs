@@ -22,6 +22,14 @@ pub trait FluidSolver: Send + Sync {
     fn max_speed(&self) -> (f64, usize);
     fn wall_shear_stress(&self) -> (f64, f64);
     fn fields(&self) -> (Vec<f64>, Vec<[f64; 3]>);
+    /// The rows y0 … y1 (inclusive) this process writes as its piece of a snapshot, with their
+    /// density and velocity in (z, y, x) order: the whole lattice for a serial fluid, a slab
+    /// plus the first row of the next one (pieces share their boundary points) for a
+    /// distributed one. Collective.
+    fn piece_fields(&self) -> ([usize; 2], Vec<f64>, Vec<[f64; 3]>) {
+        let (rho, u) = self.fields();
+        ([0, self.size()[1] - 1], rho, u)
+    }
     fn steps(&self) -> u64;
     /// Storage precision name (`"f64"`, `"f32"`).
     fn precision(&self) -> &'static str;

@@ -86,13 +86,14 @@ pub fn write_resolved(dir: &Path, l: &Loaded, d: &Derived) -> Result<()> {
 /// gathers they are written from.
 pub struct FluidOutput {
     files: Option<FluidFiles>,
+    /// Where snapshots go (every rank writes its piece there in a distributed run).
+    vtk_dir: std::path::PathBuf,
     m0: f64,
 }
 
 struct FluidFiles {
     csv: CsvWriter,
     series: vtk::Series,
-    vtk_dir: std::path::PathBuf,
 }
 
 impl FluidOutput {
@@ -108,19 +109,23 @@ impl FluidOutput {
     /// Creates the files in `dir`; the initial mass of `fl` is the reference for the drift check.
     pub fn create(dir: &Path, d: &Derived, fl: &dyn FluidSolver) -> Result<Self> {
         let m0 = fl.mass();
-        if !is_root() {
-            return Ok(Self { files: None, m0 });
-        }
         let vtk_dir = dir.join("vtk");
         if d.vtk_every_steps > 0 {
             std::fs::create_dir_all(&vtk_dir)?;
+        }
+        if !is_root() {
+            return Ok(Self {
+                files: None,
+                vtk_dir,
+                m0,
+            });
         }
         Ok(Self {
             files: Some(FluidFiles {
                 csv: CsvWriter::create(&dir.join("fluid.csv"), &Self::COLUMNS)?,
                 series: vtk::Series::new(dir.join("fluid.pvd")),
-                vtk_dir,
             }),
+            vtk_dir,
             m0,
         })
     }
@@ -128,19 +133,23 @@ impl FluidOutput {
     /// Reopens the outputs of a run resumed after `step` (rows and snapshots after it are
     /// dropped); `m0` is the initial mass of the original run.
     pub fn resume(dir: &Path, m0: f64, step: u64) -> Result<Self> {
-        if !is_root() {
-            return Ok(Self { files: None, m0 });
-        }
         let vtk_dir = dir.join("vtk");
         std::fs::create_dir_all(&vtk_dir)?;
+        if !is_root() {
+            return Ok(Self {
+                files: None,
+                vtk_dir,
+                m0,
+            });
+        }
         Ok(Self {
             files: Some(FluidFiles {
                 csv: CsvWriter::resume(&dir.join("fluid.csv"), &Self::COLUMNS, step)
                     .context("reopening fluid.csv")?,
                 series: vtk::Series::resume(dir.join("fluid.pvd"), step)
                     .context("reopening fluid.pvd")?,
-                vtk_dir,
             }),
+            vtk_dir,
             m0,
         })
     }
@@ -195,14 +204,10 @@ impl FluidOutput {
 
     /// Writes a `.vti` snapshot and adds it to the series.
     pub fn snapshot(&mut self, fl: &dyn FluidSolver, d: &Derived, step: u64) -> Result<()> {
-        let name = format!("fluid_{step:09}.vti");
-        match &mut self.files {
-            Some(f) => {
-                write_fluid_vti(fl, &f.vtk_dir.join(&name))?;
-                f.series.push(d.time_of(step), &format!("vtk/{name}"))?;
-            }
-            // The gather of the fields is collective.
-            None => write_fluid_vti(fl, Path::new(""))?,
+        let written = write_fluid_vti(fl, &self.vtk_dir.join(format!("fluid_{step:09}.vti")))?;
+        if let Some(f) = &mut self.files {
+            let name = written.file_name().expect("a file").to_string_lossy();
+            f.series.push(d.time_of(step), &format!("vtk/{name}"))?;
         }
         Ok(())
     }
@@ -286,9 +291,7 @@ impl driver::Stepper for FluidRun<'_> {
         self.out.snapshot(&*self.fl, self.d, step)
     }
     fn diagnostic(&mut self, dir: &Path) -> Result<Vec<std::path::PathBuf>> {
-        let path = dir.join("fluid.vti");
-        write_fluid_vti(&*self.fl, &path)?;
-        Ok(vec![path])
+        Ok(vec![write_fluid_vti(&*self.fl, &dir.join("fluid.vti"))?])
     }
     fn sync_outputs(&mut self) -> Result<()> {
         self.out.sync()
@@ -331,31 +334,60 @@ pub fn fluid_checkpoint(
     }
 }
 
-/// Density and velocity as a `.vti` (collective in a distributed run: every rank calls it, rank
-/// 0 writes).
-pub fn write_fluid_vti(fl: &dyn FluidSolver, path: &Path) -> Result<()> {
-    let (rho, u) = fl.fields();
-    if !is_root() {
-        return Ok(());
-    }
+/// Density and velocity as a `.vti` at `path`; returns the file to reference. In a distributed
+/// run (collective) every rank writes its piece `<stem>_r<rank>.vti` beside it and rank 0 the
+/// `<stem>.pvti` master, which is returned.
+pub fn write_fluid_vti(fl: &dyn FluidSolver, path: &Path) -> Result<std::path::PathBuf> {
+    let Some(comm) = crate::parallel::world() else {
+        let (rho, u) = fl.fields();
+        let u: Vec<f32> = u.iter().flatten().map(|&v| v as f32).collect();
+        vtk::write_vti(path, fl.size(), &fluid_arrays(&rho, &u))
+            .with_context(|| format!("writing {}", path.display()))?;
+        return Ok(path.to_path_buf());
+    };
+    let [nx, ny, nz] = fl.size();
+    let ([y0, y1], rho, u) = fl.piece_fields();
     let u: Vec<f32> = u.iter().flatten().map(|&v| v as f32).collect();
-    vtk::write_vti(
-        path,
-        fl.size(),
-        &[
-            Array::F64 {
-                name: "density",
-                components: 1,
-                data: &rho,
-            },
-            Array::F32 {
-                name: "velocity",
-                components: 3,
-                data: &u,
-            },
-        ],
-    )
-    .with_context(|| format!("writing {}", path.display()))
+    let stem = path.file_stem().expect("a file name").to_string_lossy();
+    let piece_name = |r: usize| format!("{stem}_r{r}.vti");
+    let piece = path.with_file_name(piece_name(comm.rank()));
+    let extent = [0, nx - 1, y0, y1, 0, nz - 1];
+    let arrays = fluid_arrays(&rho, &u);
+    let wrote = vtk::write_vti_piece(&piece, [nx, ny, nz], extent, &arrays)
+        .with_context(|| format!("writing {}", piece.display()));
+    let extents = comm.all_gather(&[y0 as f64, y1 as f64]);
+    wrote?;
+    let master = path.with_extension("pvti");
+    if is_root() {
+        let pieces: Vec<([usize; 6], String)> = extents
+            .iter()
+            .enumerate()
+            .map(|(r, e)| {
+                (
+                    [0, nx - 1, e[0] as usize, e[1] as usize, 0, nz - 1],
+                    piece_name(r),
+                )
+            })
+            .collect();
+        vtk::write_pvti(&master, [nx, ny, nz], &pieces, &arrays)
+            .with_context(|| format!("writing {}", master.display()))?;
+    }
+    Ok(master)
+}
+
+fn fluid_arrays<'a>(rho: &'a [f64], u: &'a [f32]) -> [Array<'a>; 2] {
+    [
+        Array::F64 {
+            name: "density",
+            components: 1,
+            data: rho,
+        },
+        Array::F32 {
+            name: "velocity",
+            components: 3,
+            data: u,
+        },
+    ]
 }
 
 /// The storage precision chosen in a configuration.

@@ -84,3 +84,113 @@ pub fn copy_dir(from: &Path, to: &Path) {
         }
     }
 }
+
+/// The piece extent and the appended data blocks of a `.vti` file's bytes.
+pub fn vti_blocks_of(bytes: &[u8]) -> ([usize; 6], Vec<Vec<u8>>) {
+    let marker = b"encoding=\"raw\">\n_";
+    let at = bytes
+        .windows(marker.len())
+        .position(|w| w == marker)
+        .unwrap();
+    let head = String::from_utf8_lossy(&bytes[..at]).to_string();
+    let key = "<Piece Extent=\"";
+    let s = head.find(key).unwrap() + key.len();
+    let e = head[s..].find('"').unwrap();
+    let ext: Vec<usize> = head[s..s + e]
+        .split(' ')
+        .map(|v| v.parse().unwrap())
+        .collect();
+    let mut blocks = Vec::new();
+    let mut p = at + marker.len();
+    while p + 8 <= bytes.len() && bytes[p] != b'\n' {
+        let n = u64::from_le_bytes(bytes[p..p + 8].try_into().unwrap()) as usize;
+        blocks.push(bytes[p + 8..p + 8 + n].to_vec());
+        p += 8 + n;
+    }
+    (ext.try_into().unwrap(), blocks)
+}
+
+/// The data blocks of a distributed snapshot (`.pvti` and its pieces) assembled in the layout
+/// of the whole lattice, as a serial `.vti` holds them.
+pub fn assemble_pvti(path: &Path, whole: [usize; 3]) -> Vec<Vec<u8>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let [nx, ny, nz] = whole;
+    let mut out: Vec<Vec<u8>> = Vec::new();
+    // Rows two pieces share must hold the same data in both.
+    let mut written = vec![false; ny];
+    for line in text.lines().filter(|l| l.starts_with("<Piece ")) {
+        let src = line.split("Source=\"").nth(1).unwrap();
+        let src = src.split('"').next().unwrap();
+        let (ext, blocks) = vti_blocks_of(&std::fs::read(path.with_file_name(src)).unwrap());
+        assert_eq!((ext[0], ext[1], ext[4], ext[5]), (0, nx - 1, 0, nz - 1));
+        let h = ext[3] - ext[2] + 1;
+        if out.is_empty() {
+            out = blocks
+                .iter()
+                .map(|b| vec![0u8; b.len() / (nx * h * nz) * nx * ny * nz])
+                .collect();
+        }
+        for (o, b) in out.iter_mut().zip(&blocks) {
+            let bpp = b.len() / (nx * h * nz);
+            for z in 0..nz {
+                for (k, y) in (ext[2]..=ext[3]).enumerate() {
+                    let src = &b[bpp * nx * (k + h * z)..][..bpp * nx];
+                    let dst = &mut o[bpp * nx * (y + ny * z)..][..bpp * nx];
+                    if written[y] {
+                        assert!(dst == src, "{}: row {y} differs between pieces", path.display());
+                    }
+                    dst.copy_from_slice(src);
+                }
+            }
+        }
+        written[ext[2]..=ext[3]].fill(true);
+    }
+    assert!(written.iter().all(|&w| w), "{}: rows missing", path.display());
+    out
+}
+
+/// Checks a distributed run's files against a serial run's: every file bitwise, except that a
+/// snapshot the distributed run wrote is a `.pvti` with per-rank pieces, whose assembled data
+/// must be bitwise the serial `.vti`'s (and the `.pvd` series names it).
+pub fn assert_same_as_serial(
+    serial: &BTreeMap<String, Vec<u8>>,
+    dir: &Path,
+    whole: [usize; 3],
+    what: &str,
+) {
+    let mut got = files(dir);
+    let mut want = serial.clone();
+    let mut pieces_seen = 0;
+    for (k, v) in serial.iter().filter(|(k, _)| k.ends_with(".vti")) {
+        if got.get(k) == Some(v) {
+            continue; // written before the distributed part of the run
+        }
+        let master = dir.join(k).with_extension("pvti");
+        assert!(master.exists(), "{what}: no {}", master.display());
+        assert!(
+            vti_blocks_of(v).1 == assemble_pvti(&master, whole),
+            "{what}: the pieces of {} differ from the serial snapshot",
+            master.display()
+        );
+        want.remove(k);
+        pieces_seen += 1;
+    }
+    assert!(
+        pieces_seen > 0,
+        "{what}: no distributed snapshot to compare"
+    );
+    got.retain(|k, _| !(k.ends_with(".pvti") || k.contains("_r") && k.ends_with(".vti")));
+    if let Some(pvd) = got.get_mut("fluid.pvd") {
+        *pvd = String::from_utf8_lossy(pvd)
+            .replace(".pvti", ".vti")
+            .into_bytes();
+    }
+    assert_same(&want, &got, what);
+}
+
+/// The files of a run without its snapshots (`vtk/`, `fluid.pvd`) and checkpoints: what a run
+/// resumed on other rank counts (whose snapshots mix `.vti` and `.pvti`) must match exactly.
+pub fn without_snapshots(mut f: BTreeMap<String, Vec<u8>>) -> BTreeMap<String, Vec<u8>> {
+    f.retain(|k, _| !(k.starts_with("vtk") || k == "fluid.pvd" || k.starts_with("checkpoints")));
+    f
+}
