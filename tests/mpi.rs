@@ -132,15 +132,60 @@ fn a_varied_flow_stopped_on_two_ranks_resumes_on_one_and_on_four_to_the_same_fil
     }
 }
 
+/// Four capsules placed at random in 24³ between walls, R = 4, Bq = 1, the 4-point kernel:
+/// 0.6 t*, rows every 0.1 t*, snapshots and checkpoints every 0.3 t*.
+const SUSPENSION: &str = "[domain]\nsize = [24, 24, 24]\ntau = 1.0\n[flow]\nreynolds = 0.1\n\
+[capsule]\nradius = 4.0\nmesh = 6\ncapillary = 0.2\nboussinesq = 1.0\n\
+[suspension]\ncount = 4\npacking = \"random\"\nseed = 5\n[ibm]\nkernel = \"peskin4\"\n\
+[run]\nduration = 0.6\noutput_every = 0.1\nvtk_every = 0.3\ncheckpoint_every = 0.3\n";
+
+/// `summary.json` without its wall-clock time, in place.
+fn drop_wall_clock(dir: &Path) {
+    let p = dir.join("summary.json");
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(&p).unwrap()).unwrap();
+    v.as_object_mut().unwrap().remove("wall_clock_s");
+    std::fs::write(&p, serde_json::to_vec_pretty(&v).unwrap()).unwrap();
+}
+
 #[test]
-fn a_capsule_run_on_two_ranks_stops_with_a_clear_error_on_every_rank() {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/quick_capsule.toml");
-    let out = fresh("capsule");
+fn suspension_runs_on_two_and_four_ranks_write_bitwise_the_serial_files() {
+    let cfg = root().join("suspension.toml");
+    std::fs::write(&cfg, SUSPENSION).unwrap();
+    let serial = fresh("susp-serial");
+    run(1, &cfg, &serial, &[]);
+    drop_wall_clock(&serial);
+    let want = files(&serial);
+    for ranks in [2, 4] {
+        let dir = fresh(&format!("susp-{ranks}"));
+        run(ranks, &cfg, &dir, &[]);
+        drop_wall_clock(&dir);
+        assert_same_as_serial(&want, &dir, [24, 24, 24], &format!("{ranks} ranks"));
+    }
+    // Stopped on 2 ranks, resumed on 1 and on 4: the same rows, summary and fit.
+    for later in [1, 4] {
+        let dir = fresh(&format!("susp-stop-{later}"));
+        run(2, &cfg, &dir, &["--stop-at-step", "40"]);
+        resume(later, &dir);
+        drop_wall_clock(&dir);
+        assert_same(
+            &without_snapshots(want.clone()),
+            &without_snapshots(files(&dir)),
+            &format!("stopped on 2 ranks, resumed on {later}"),
+        );
+    }
+}
+
+#[test]
+fn slabs_thinner_than_the_kernel_reach_are_refused_with_what_fits() {
+    let cfg = root().join("thin.toml");
+    std::fs::write(&cfg, SUSPENSION).unwrap();
+    let out = fresh("thin");
+    // 24 rows over 9 ranks: slabs of 2 rows, the 4-point kernel reaches 3.
     let o = capsflow(
-        2,
-        &["run", p.to_str().unwrap(), "--out", out.to_str().unwrap()],
+        9,
+        &["run", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()],
     );
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("capsules cannot run on 2 ranks"), "{err}");
+    assert!(err.contains("use at most 8 ranks"), "{err}");
 }

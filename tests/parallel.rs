@@ -11,10 +11,11 @@ use capsflow::fluid::{Fluid, Storage};
 use capsflow::io::checkpoint::Checkpoint;
 use capsflow::parallel::{self, ThreadComm};
 use capsflow::sim::driver::{self, RunOptions};
-use capsflow::sim::{run_fluid_from, Outcome};
+use capsflow::sim::{capsule_run, run_fluid_from, Outcome};
 use common::distributed::{
     assert_same, assert_same_as_serial, copy_dir, files, perturbed, walls, without_snapshots, SIZE,
 };
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// Shear started from rest between walls, with a body force along y, so that the flow crosses
@@ -219,4 +220,146 @@ fn a_varied_flow_resumed_on_one_two_and_four_ranks_writes_the_same_files() {
         let _ = std::fs::remove_dir_all(&dir);
     }
     let _ = std::fs::remove_dir_all(&base);
+}
+
+/// Four capsules (R = 4, 720 faces, Bq = 1 so the Maxwell states matter) placed at random in
+/// 24³ between walls: 0.6 t* with rows every 0.1 t*, snapshots and checkpoints every 0.3 t*.
+const SUSPENSION: &str = r#"
+[domain]
+size = [24, 24, 24]
+tau = 1.0
+[flow]
+reynolds = 0.1
+[capsule]
+radius = 4.0
+mesh = 6
+capillary = 0.2
+boussinesq = 1.0
+[suspension]
+count = 4
+packing = "random"
+seed = 5
+[run]
+duration = 0.6
+output_every = 0.1
+vtk_every = 0.3
+checkpoint_every = 0.3
+"#;
+
+/// `summary.json` without its wall-clock time (the one field that may differ between runs).
+fn steady(mut f: BTreeMap<String, Vec<u8>>) -> BTreeMap<String, Vec<u8>> {
+    if let Some(s) = f.get_mut("summary.json") {
+        let mut v: serde_json::Value = serde_json::from_slice(s).unwrap();
+        v.as_object_mut().unwrap().remove("wall_clock_s");
+        *s = serde_json::to_vec_pretty(&v).unwrap();
+    }
+    f
+}
+
+#[test]
+fn suspension_runs_on_two_and_three_ranks_write_bitwise_the_serial_files() {
+    for kernel in ["two_point", "peskin4"] {
+        let text = format!("{SUSPENSION}[ibm]\nkernel = \"{kernel}\"\n");
+        let l = config::parse(&text, "test", &[]).unwrap();
+        let run = |ranks: usize, dir: &Path| {
+            ThreadComm::run(ranks, |_| {
+                capsule_run::run_capsules_from(&l, dir, Path::new("."), None, &quiet(None))
+                    .expect("capsule run")
+            });
+            steady(files(dir))
+        };
+        let serial = fresh(&format!("caps-serial-{kernel}"));
+        let want = run(1, &serial);
+        assert!(want.contains_key("capsules.csv") && want.contains_key("summary.json"));
+        for ranks in [2, 3] {
+            let dir = fresh(&format!("caps-{ranks}-{kernel}"));
+            run(ranks, &dir);
+            // The comparison reads the files again: normalise summary.json in place.
+            let s = steady(files(&dir));
+            std::fs::write(dir.join("summary.json"), &s["summary.json"]).unwrap();
+            assert_same_as_serial(
+                &want,
+                &dir,
+                [24, 24, 24],
+                &format!("{kernel}, {ranks} ranks"),
+            );
+            let _ = std::fs::remove_dir_all(&dir);
+        }
+        let _ = std::fs::remove_dir_all(&serial);
+    }
+}
+
+#[test]
+fn a_capsule_across_the_periodic_and_a_rank_boundary_stays_whole_and_matches_the_serial_run() {
+    // Centred on y = 0.3: it straddles the periodic boundary, which is also the boundary
+    // between the last rank and rank 0, and a flow along −y (a body force between the walls)
+    // carries it farther across.
+    let text = r#"
+[domain]
+size = [24, 24, 24]
+tau = 1.0
+[flow]
+reynolds = 0.1
+body_force = [0.0, -5e-5, 0.0]
+[capsule]
+radius = 4.0
+mesh = 6
+capillary = 0.2
+boussinesq = 1.0
+centres = [[12.0, 0.3, 12.0]]
+[ibm]
+kernel = "peskin4"
+[run]
+duration = 1.0
+output_every = 0.1
+checkpoint_every = 1.0
+"#;
+    let l = config::parse(text, "test", &[]).unwrap();
+    let mut last = Vec::new();
+    for ranks in [1, 2, 3] {
+        let dir = fresh(&format!("straddle-{ranks}"));
+        ThreadComm::run(ranks, |_| {
+            capsule_run::run_capsules_from(&l, &dir, Path::new("."), None, &quiet(None))
+                .expect("capsule run")
+        });
+        let (_, ck) = driver::find_checkpoint(&dir).unwrap();
+        let table = capsflow::io::csv::Table::read(&dir.join("capsules.csv")).unwrap();
+        let (cy, dv) = (
+            table.column("cy").unwrap(),
+            table.column("volume_error").unwrap(),
+        );
+        // It moved across y = 0 and kept its volume; its nodes stay one piece (unwrapped
+        // coordinates, no node a box length away from the others).
+        assert!(
+            cy[0] > 0.0 && *cy.last().unwrap() < -0.5,
+            "{ranks} ranks: cy {cy:?}"
+        );
+        assert!(
+            dv.iter().all(|v| v.abs() < 5e-3),
+            "{ranks} ranks: dV {dv:?}"
+        );
+        let n = ck.positions.len() as f64;
+        let c: [f64; 3] =
+            std::array::from_fn(|k| ck.positions.iter().map(|p| p[k]).sum::<f64>() / n);
+        let far = ck
+            .positions
+            .iter()
+            .map(|p| ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt())
+            .fold(0.0, f64::max);
+        assert!(far < 8.0, "{ranks} ranks: a node {far} from the centroid");
+        let state = (
+            ck.positions.clone(),
+            ck.maxwell.clone(),
+            ck.populations.clone(),
+        );
+        if ranks == 1 {
+            last.push(state);
+        } else {
+            assert!(
+                state == last[0],
+                "{ranks} ranks: the state differs from the serial run"
+            );
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -179,7 +179,44 @@ pub fn spread_with(
     forces: &[[f64; 3]],
     field: &mut ForceField,
 ) {
+    let window = RowWindow {
+        rows: 0..grid.size[1],
+        offset: 0,
+        field_ny: grid.size[1],
+    };
+    spread_window(buf, grid, k, positions, forces, field, &window)
+}
+
+/// The lattice rows y ∈ `rows` that a force field holds, at y − rows.start + `offset` of its
+/// `field_ny` rows per plane: the whole lattice, or the y-slab of one rank of a distributed
+/// run ([`crate::parallel`]), whose field has halo rows around the slab.
+#[derive(Clone, Debug)]
+pub struct RowWindow {
+    pub rows: std::ops::Range<usize>,
+    pub offset: usize,
+    pub field_ny: usize,
+}
+
+/// [`spread_with`] onto the rows of `window` only (contributions to other rows are skipped).
+/// Each cell adds its contributions in the order of the whole-lattice spreading (by the plane
+/// and row where a stencil starts, then node order), so a slab holds bitwise what the same rows
+/// of a serial field hold.
+pub fn spread_window(
+    buf: &mut SpreadBuffers,
+    grid: &Grid,
+    k: KernelKind,
+    positions: &[[f64; 3]],
+    forces: &[[f64; 3]],
+    field: &mut ForceField,
+    window: &RowWindow,
+) {
     let [_, ny, nz] = grid.size;
+    let (y0, y1, off, fny) = (
+        window.rows.start,
+        window.rows.end,
+        window.offset,
+        window.field_ny,
+    );
     let stencil = |p: &[f64; 3]| {
         grid.stencil(k, *p)
             .expect("node outside the fluid: call check_inside first")
@@ -218,8 +255,8 @@ pub fn spread_with(
     }
     let (sorted, start) = (&*sorted, &*start);
     let width = k.stencil(0.25).width as i64;
-    field.par_slabs(SLAB_PLANES * ny, |row0, slab| {
-        let z0 = row0 / ny;
+    field.par_slabs(SLAB_PLANES * fny, |row0, slab| {
+        let z0 = row0 / fny;
         let z1 = (z0 + SLAB_PLANES).min(nz);
         // Stencils starting in planes z0 − (width − 1) … z1 − 1 reach the slab; in a periodic
         // box smaller than that range each plane is visited once.
@@ -243,8 +280,12 @@ pub fn spread_with(
                         continue;
                     }
                     for b in 0..s.sy.width {
+                        let y = ys[b];
+                        if y < y0 || y >= y1 {
+                            continue;
+                        }
                         let wyz = s.sy.weights[b] * s.sz.weights[c];
-                        let row = ys[b] + ny * z;
+                        let row = (y - y0 + off) + fny * z;
                         for a in 0..s.sx.width {
                             let w = s.sx.weights[a] * wyz;
                             slab.add(row, xs[a], [w * f[0], w * f[1], w * f[2]]);
@@ -301,6 +342,39 @@ pub fn interpolate_rows(
             }
             *u = acc;
         });
+}
+
+/// [`interpolate_rows`] for the nodes whose stencil starts (wrapped) in a lattice row y ∈
+/// `rows`, the share of one rank of a distributed run: writes their velocities into `out` and
+/// returns their indices (ascending); the other entries of `out` are left as they are. The
+/// arithmetic of each node is that of [`interpolate_rows`].
+pub fn interpolate_starting_in(
+    grid: &Grid,
+    k: KernelKind,
+    positions: &[[f64; 3]],
+    rows: std::ops::Range<usize>,
+    velocity: impl Fn(usize, usize) -> [f64; 3] + Sync,
+    out: &mut [[f64; 3]],
+) -> Vec<usize> {
+    let ny = grid.size[1];
+    let mine: Vec<usize> = positions
+        .par_iter()
+        .enumerate()
+        .filter(|(_, p)| {
+            let s = grid
+                .stencil(k, **p)
+                .expect("node outside the fluid: call check_inside first");
+            rows.contains(&(s.sy.first.rem_euclid(ny as i64) as usize))
+        })
+        .map(|(n, _)| n)
+        .collect();
+    let picked: Vec<[f64; 3]> = mine.iter().map(|&n| positions[n]).collect();
+    let mut u = vec![[0.0; 3]; mine.len()];
+    interpolate_rows(grid, k, &picked, velocity, &mut u);
+    for (&n, v) in mine.iter().zip(&u) {
+        out[n] = *v;
+    }
+    mine
 }
 
 #[cfg(test)]

@@ -6,11 +6,39 @@ use std::io::{BufWriter, Write};
 use std::path::Path;
 
 pub struct CsvWriter {
-    out: BufWriter<File>,
+    /// None: rows are discarded (the ranks of a distributed run other than rank 0).
+    out: Option<BufWriter<File>>,
     columns: usize,
 }
 
 impl CsvWriter {
+    /// A writer that discards its rows: what the ranks other than 0 of a distributed run hold
+    /// in place of the files rank 0 writes.
+    pub fn discard(header: &[&str]) -> Self {
+        Self {
+            out: None,
+            columns: header.len(),
+        }
+    }
+
+    /// [`Self::create`] on rank 0 (or in a serial run), [`Self::discard`] elsewhere.
+    pub fn create_on_root(path: &Path, header: &[&str]) -> std::io::Result<Self> {
+        if crate::parallel::is_root() {
+            Self::create(path, header)
+        } else {
+            Ok(Self::discard(header))
+        }
+    }
+
+    /// [`Self::resume`] on rank 0 (or in a serial run), [`Self::discard`] elsewhere.
+    pub fn resume_on_root(path: &Path, header: &[&str], last_step: u64) -> std::io::Result<Self> {
+        if crate::parallel::is_root() {
+            Self::resume(path, header, last_step)
+        } else {
+            Ok(Self::discard(header))
+        }
+    }
+
     /// Creates (truncates) `path` and writes the header.
     pub fn create(path: &Path, header: &[&str]) -> std::io::Result<Self> {
         let file = OpenOptions::new()
@@ -18,13 +46,13 @@ impl CsvWriter {
             .create(true)
             .truncate(true)
             .open(path)?;
-        let mut w = Self {
-            out: BufWriter::new(file),
+        let mut out = BufWriter::new(file);
+        writeln!(out, "{}", header.join(","))?;
+        out.flush()?;
+        Ok(Self {
+            out: Some(out),
             columns: header.len(),
-        };
-        writeln!(w.out, "{}", header.join(","))?;
-        w.out.flush()?;
-        Ok(w)
+        })
     }
 
     /// Reopens the series of a resumed run: keeps the header and the whole rows whose first
@@ -76,20 +104,26 @@ impl CsvWriter {
         drop(file);
         let file = OpenOptions::new().append(true).open(path)?;
         Ok(Self {
-            out: BufWriter::new(file),
+            out: Some(BufWriter::new(file)),
             columns: header.len(),
         })
     }
 
     /// Flushes and forces the rows to disk (before a checkpoint that vouches for them).
     pub fn sync(&mut self) -> std::io::Result<()> {
-        self.out.flush()?;
-        self.out.get_ref().sync_data()
+        let Some(out) = &mut self.out else {
+            return Ok(());
+        };
+        out.flush()?;
+        out.get_ref().sync_data()
     }
 
     /// Writes one row of numbers (shortest round-trip formatting) and flushes it.
     pub fn row(&mut self, values: &[f64]) -> std::io::Result<()> {
         debug_assert_eq!(values.len(), self.columns);
+        let Some(out) = &mut self.out else {
+            return Ok(());
+        };
         let mut line = String::with_capacity(16 * values.len());
         for (k, v) in values.iter().enumerate() {
             if k > 0 {
@@ -102,8 +136,8 @@ impl CsvWriter {
             }
         }
         line.push('\n');
-        self.out.write_all(line.as_bytes())?;
-        self.out.flush()
+        out.write_all(line.as_bytes())?;
+        out.flush()
     }
 }
 

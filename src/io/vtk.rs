@@ -211,13 +211,32 @@ pub fn write_pvti(
 pub struct Series {
     path: PathBuf,
     entries: Vec<(f64, String)>,
+    /// Written to disk (false on the ranks other than 0 of a distributed run).
+    write: bool,
 }
 
 impl Series {
+    /// [`Self::new`] on rank 0 (or in a serial run); a series that writes nothing elsewhere.
+    pub fn new_on_root(path: PathBuf) -> Self {
+        let mut s = Self::new(path);
+        s.write = crate::parallel::is_root();
+        s
+    }
+    /// [`Self::resume`] on rank 0 (or in a serial run); a series that writes nothing elsewhere.
+    pub fn resume_on_root(path: PathBuf, last_step: u64) -> std::io::Result<Self> {
+        if crate::parallel::is_root() {
+            Self::resume(path, last_step)
+        } else {
+            let mut s = Self::new(path);
+            s.write = false;
+            Ok(s)
+        }
+    }
     pub fn new(path: PathBuf) -> Self {
         Self {
             path,
             entries: Vec::new(),
+            write: true,
         }
     }
     /// Reopens the series of a resumed run: keeps the entries of `path` whose file name ends in
@@ -246,7 +265,11 @@ impl Series {
                 }
             }
         }
-        let s = Self { path, entries };
+        let s = Self {
+            path,
+            entries,
+            write: true,
+        };
         s.rewrite()?;
         Ok(s)
     }
@@ -257,7 +280,7 @@ impl Series {
     }
 
     fn rewrite(&self) -> std::io::Result<()> {
-        if self.entries.is_empty() && !self.path.exists() {
+        if !self.write || self.entries.is_empty() && !self.path.exists() {
             return Ok(());
         }
         let mut s = String::from(

@@ -25,7 +25,7 @@ use crate::config::KernelKind;
 use crate::fluid::{
     sum_wall_rows, FieldStats, Fluid, ForceField, RowStats, Storage, WallExchange, ZBoundary,
 };
-use crate::ibm::Grid;
+use crate::ibm::{self, Grid};
 use crate::lattice::{C, Q};
 use crate::sim::FluidSolver;
 use std::sync::Arc;
@@ -304,9 +304,83 @@ impl<S: Storage> FluidSolver for DistributedFluid<S> {
     fn keep_step_velocity(&mut self, on: bool) {
         self.local.keep_step_velocity(on)
     }
-    fn interpolate(&self, _: &Grid, _: KernelKind, _: &[[f64; 3]], _: &mut [[f64; 3]]) {
-        unreachable!(
-            "capsule runs refuse several ranks (issue 8: capsules are not distributed yet)"
-        )
+    /// Spreads onto the slab's own rows, each cell summing in the serial order
+    /// ([`ibm::spread_window`]); every rank is given all the nodes.
+    fn spread(
+        &mut self,
+        buf: &mut ibm::SpreadBuffers,
+        grid: &Grid,
+        k: KernelKind,
+        positions: &[[f64; 3]],
+        forces: &[[f64; 3]],
+    ) {
+        let window = ibm::RowWindow {
+            rows: self.rows(),
+            offset: HALO,
+            field_ny: self.local.size()[1],
+        };
+        self.local.force.clear();
+        ibm::spread_window(
+            buf,
+            grid,
+            k,
+            positions,
+            forces,
+            &mut self.local.force,
+            &window,
+        );
+    }
+    /// Every node is interpolated by the rank holding the row where its stencil starts, from
+    /// its own step velocities and those of the next slab's first w − 1 rows (received in a
+    /// ring exchange); the velocities are then gathered, so every rank has all of them, each
+    /// computed exactly as the serial interpolation computes it. Collective.
+    fn interpolate(
+        &self,
+        grid: &Grid,
+        k: KernelKind,
+        positions: &[[f64; 3]],
+        out: &mut [[f64; 3]],
+    ) {
+        let [nx, ny, nz] = self.size;
+        let rows = self.rows();
+        let need = k.stencil(0.25).width - 1;
+        assert!(
+            rows.len() >= need,
+            "a slab of {} rows is thinner than the {k:?} kernel's reach ({need} rows)",
+            rows.len()
+        );
+        let lny = self.local.size()[1];
+        let local_row = |y: usize, z: usize| (y - rows.start + HALO) + lny * z;
+        // The first `need` rows of this slab, for the previous rank.
+        let mut first = Vec::with_capacity(3 * nx * need * nz);
+        for z in 0..nz {
+            for y in rows.start..rows.start + need {
+                for x in 0..nx {
+                    first.extend_from_slice(&self.local.step_velocity_in_row(local_row(y, z), x));
+                }
+            }
+        }
+        let (_, above) = self.comm.ring_exchange(&first, &first);
+        let velocity = |row: usize, x: usize| -> [f64; 3] {
+            let (y, z) = (row % ny, row / ny);
+            if rows.contains(&y) {
+                self.local.step_velocity_in_row(local_row(y, z), x)
+            } else {
+                let k = (y + ny - rows.end) % ny;
+                debug_assert!(k < need, "row {y} beyond the velocity halo");
+                let at = 3 * (x + nx * (k + need * z));
+                [above[at], above[at + 1], above[at + 2]]
+            }
+        };
+        let mine = ibm::interpolate_starting_in(grid, k, positions, rows.clone(), velocity, out);
+        let mut buf = Vec::with_capacity(4 * mine.len());
+        for &n in &mine {
+            buf.extend_from_slice(&[n as f64, out[n][0], out[n][1], out[n][2]]);
+        }
+        for part in self.comm.all_gather(&buf) {
+            for c in part.chunks_exact(4) {
+                out[c[0] as usize] = [c[1], c[2], c[3]];
+            }
+        }
     }
 }

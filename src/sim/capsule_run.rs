@@ -8,12 +8,13 @@ use crate::io::checkpoint::Checkpoint;
 use crate::io::csv::{CsvWriter, Table};
 use crate::io::vtk::{self, Array};
 use crate::membrane::{mesh_io, Capsules, LawKind, MembraneParams, Mesh};
+use crate::parallel::is_root;
 use crate::shape::Shape;
 use crate::sim::coupled::{Coupled, Stresslets};
 use crate::sim::driver::{self, Outcome, RunOptions};
 use crate::sim::stability::{self, When};
 use crate::sim::suspension::{self, SUSPENSION_COLUMNS};
-use crate::sim::{build_fluid, config_text, fluid_checkpoint, write_resolved, FluidOutput};
+use crate::sim::{config_text, fluid_checkpoint, write_resolved, FluidOutput};
 use crate::units::Derived;
 use anyhow::{bail, Context, Result};
 use serde_json::json;
@@ -132,7 +133,23 @@ pub fn build(l: &Loaded, d: &Derived, base: &Path) -> Result<Coupled> {
             }
         }
     }
-    let fluid = build_fluid(l, d);
+    let world = crate::parallel::world();
+    if let Some(comm) = &world {
+        // Each slab must hold the rows a stencil reaches beyond its first one.
+        let reach = c.ibm.kernel.stencil(0.25).width - 1;
+        let thinnest = ny as usize / comm.size();
+        if thinnest < reach {
+            bail!(
+                "domain.size: ny = {ny} split between {} ranks gives slabs of {thinnest} rows, \
+                 fewer than the {} rows the {:?} kernel reaches (use at most {} ranks)",
+                comm.size(),
+                reach,
+                c.ibm.kernel,
+                ny as usize / reach
+            );
+        }
+    }
+    let fluid = crate::sim::build_fluid_on(l, d, world)?;
     let periodic_z = c.domain.boundary_z == BoundaryZ::Periodic;
     let mut sys = Coupled::new(fluid, capsules, c.ibm.kernel, periodic_z);
     sys.contact = crate::contact::ContactParams {
@@ -295,27 +312,22 @@ pub fn run_capsules_from(
     ck: Option<Checkpoint>,
     opts: &RunOptions,
 ) -> Result<Outcome> {
-    if let Some(c) = crate::parallel::world() {
-        anyhow::bail!(
-            "capsules cannot run on {} ranks yet: distributed runs are fluid-only for now \
-             (run capsule configurations on one rank, with threads)",
-            c.size()
-        );
-    }
     let d = Derived::from_config(&l.config);
     let config = config_text(l, ck.as_ref())?;
     let mut sys = build(l, &d, base)?;
     let (fluid_out, caps_csv, susp_csv, membrane_series, first) = match &ck {
         None => {
-            std::fs::create_dir_all(dir)
-                .with_context(|| format!("creating output folder {}", dir.display()))?;
+            if is_root() {
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("creating output folder {}", dir.display()))?;
+                warn_maxwell(&d);
+            }
             write_resolved(dir, l, &d)?;
-            warn_maxwell(&d);
             (
                 FluidOutput::create(dir, &d, &*sys.fluid)?,
-                CsvWriter::create(&dir.join("capsules.csv"), &CAPSULE_COLUMNS)?,
-                CsvWriter::create(&dir.join("suspension.csv"), &SUSPENSION_COLUMNS)?,
-                vtk::Series::new(dir.join("membranes.pvd")),
+                CsvWriter::create_on_root(&dir.join("capsules.csv"), &CAPSULE_COLUMNS)?,
+                CsvWriter::create_on_root(&dir.join("suspension.csv"), &SUSPENSION_COLUMNS)?,
+                vtk::Series::new_on_root(dir.join("membranes.pvd")),
                 0,
             )
         }
@@ -337,11 +349,15 @@ pub fn run_capsules_from(
                 .context("checkpoint: Maxwell states")?;
             (
                 FluidOutput::resume(dir, ck.mass0, ck.step)?,
-                CsvWriter::resume(&dir.join("capsules.csv"), &CAPSULE_COLUMNS, ck.step)
+                CsvWriter::resume_on_root(&dir.join("capsules.csv"), &CAPSULE_COLUMNS, ck.step)
                     .context("reopening capsules.csv")?,
-                CsvWriter::resume(&dir.join("suspension.csv"), &SUSPENSION_COLUMNS, ck.step)
-                    .context("reopening suspension.csv")?,
-                vtk::Series::resume(dir.join("membranes.pvd"), ck.step)
+                CsvWriter::resume_on_root(
+                    &dir.join("suspension.csv"),
+                    &SUSPENSION_COLUMNS,
+                    ck.step,
+                )
+                .context("reopening suspension.csv")?,
+                vtk::Series::resume_on_root(dir.join("membranes.pvd"), ck.step)
                     .context("reopening membranes.pvd")?,
                 ck.step + 1,
             )
@@ -367,7 +383,7 @@ pub fn run_capsules_from(
     };
     let t0 = std::time::Instant::now();
     let outcome = driver::drive(&mut run, &d, dir, first, opts)?;
-    if outcome == Outcome::Finished {
+    if outcome == Outcome::Finished && is_root() {
         let wall = t0.elapsed().as_secs_f64();
         write_summary(
             l,
@@ -434,15 +450,20 @@ impl driver::Stepper for CapsuleRun<'_> {
     }
     fn snapshot(&mut self, step: u64) -> Result<()> {
         let name = format!("membranes_{step:09}.vtp");
-        write_membrane_vtp(&self.sys, &self.vtk_dir.join(&name))?;
+        if is_root() {
+            // Every rank holds every membrane; rank 0 writes them.
+            write_membrane_vtp(&self.sys, &self.vtk_dir.join(&name))?;
+        }
         self.membrane_series
             .push(self.d.time_of(step), &format!("vtk/{name}"))?;
         self.fluid_out.snapshot(&*self.sys.fluid, self.d, step)
     }
     fn diagnostic(&mut self, dir: &Path) -> Result<Vec<std::path::PathBuf>> {
-        let (fluid, membranes) = (dir.join("fluid.vti"), dir.join("membranes.vtp"));
-        crate::sim::write_fluid_vti(&*self.sys.fluid, &fluid)?;
-        write_membrane_vtp(&self.sys, &membranes)?;
+        let fluid = crate::sim::write_fluid_vti(&*self.sys.fluid, &dir.join("fluid.vti"))?;
+        let membranes = dir.join("membranes.vtp");
+        if is_root() {
+            write_membrane_vtp(&self.sys, &membranes)?;
+        }
         Ok(vec![fluid, membranes])
     }
     fn sync_outputs(&mut self) -> Result<()> {

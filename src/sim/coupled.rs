@@ -136,15 +136,12 @@ impl Coupled {
             ];
         }
         let t1 = Instant::now();
-        let field = self.fluid.force_field();
-        field.clear();
-        ibm::spread_with(
+        self.fluid.spread(
             &mut self.spread_buffers,
             &self.grid,
             self.kernel,
             self.capsules.positions(),
             &self.forces,
-            field,
         );
         let t2 = Instant::now();
         self.fluid.step();

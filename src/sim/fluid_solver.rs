@@ -39,6 +39,20 @@ pub trait FluidSolver: Send + Sync {
     fn import_populations(&mut self, bytes: &[u8], steps: u64) -> Result<(), String>;
     /// [`Fluid::keep_step_velocity`].
     fn keep_step_velocity(&mut self, on: bool);
+    /// Clears the force field (to its uniform part) and spreads nodal forces onto it
+    /// ([`ibm::spread_with`]; a distributed fluid onto its own rows only, in the same order).
+    fn spread(
+        &mut self,
+        buf: &mut ibm::SpreadBuffers,
+        grid: &Grid,
+        k: KernelKind,
+        positions: &[[f64; 3]],
+        forces: &[[f64; 3]],
+    ) {
+        let field = self.force_field();
+        field.clear();
+        ibm::spread_with(buf, grid, k, positions, forces, field);
+    }
     /// The velocity of the last step interpolated to `positions` ([`ibm::interpolate`] over
     /// [`Fluid::step_velocity`]).
     fn interpolate(&self, grid: &Grid, k: KernelKind, positions: &[[f64; 3]], out: &mut [[f64; 3]]);

@@ -137,7 +137,11 @@ pub fn assemble_pvti(path: &Path, whole: [usize; 3]) -> Vec<Vec<u8>> {
                     let src = &b[bpp * nx * (k + h * z)..][..bpp * nx];
                     let dst = &mut o[bpp * nx * (y + ny * z)..][..bpp * nx];
                     if written[y] {
-                        assert!(dst == src, "{}: row {y} differs between pieces", path.display());
+                        assert!(
+                            dst == src,
+                            "{}: row {y} differs between pieces",
+                            path.display()
+                        );
                     }
                     dst.copy_from_slice(src);
                 }
@@ -145,7 +149,11 @@ pub fn assemble_pvti(path: &Path, whole: [usize; 3]) -> Vec<Vec<u8>> {
         }
         written[ext[2]..=ext[3]].fill(true);
     }
-    assert!(written.iter().all(|&w| w), "{}: rows missing", path.display());
+    assert!(
+        written.iter().all(|&w| w),
+        "{}: rows missing",
+        path.display()
+    );
     out
 }
 
