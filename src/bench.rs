@@ -143,6 +143,8 @@ pub struct CoupledBench {
     pub capsules: usize,
     pub nodes: usize,
     pub faces: usize,
+    /// MPI ranks (1: serial) and rayon threads of each.
+    pub ranks: usize,
     pub threads: usize,
     pub steps: usize,
     pub coupled_ms_per_step: f64,
@@ -179,7 +181,8 @@ pub fn bench_coupled(
     }
     let coupled = t.elapsed().as_secs_f64() / steps as f64;
     let times = sys.times;
-    let mut fluid = crate::sim::build_fluid(l, &d);
+    // On several ranks (mpirun) both are distributed: rank 0's times are reported.
+    let mut fluid = crate::sim::build_fluid_on(l, &d, crate::parallel::world())?;
     for _ in 0..3 {
         fluid.step();
     }
@@ -196,6 +199,7 @@ pub fn bench_coupled(
         capsules: sys.capsules.len(),
         nodes: sys.capsules.num_nodes(),
         faces: sys.capsules.num_faces(),
+        ranks: crate::parallel::world().map_or(1, |c| c.size()),
         threads: rayon::current_num_threads(),
         steps,
         coupled_ms_per_step: coupled * 1e3,

@@ -216,6 +216,18 @@ fn init_threads(threads: Option<usize>) -> Result<()> {
 
 pub fn main() -> Result<()> {
     let cli = Cli::parse();
+    if let Some(c) = crate::parallel::world() {
+        let distributed = matches!(
+            cli.command,
+            Command::Run { .. } | Command::Resume { .. } | Command::Bench { membrane: None, .. }
+        );
+        anyhow::ensure!(
+            distributed,
+            "started on {} ranks: only `run`, `resume` and `bench` (fluid or --config) run \
+             distributed; start the other commands without mpirun",
+            c.size()
+        );
+    }
     match cli.command {
         Command::Run {
             config,
@@ -324,15 +336,18 @@ pub fn main() -> Result<()> {
             );
             let base = cfg.parent().map(PathBuf::from).unwrap_or_default();
             let r = crate::bench::bench_coupled(&loaded, &cfg.display().to_string(), &base, steps)?;
+            if !crate::parallel::is_root() {
+                return Ok(());
+            }
             if json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
                 println!(
-                    "{}: {}x{}x{}, {} capsules ({} nodes), {} threads\n\
+                    "{}: {}x{}x{}, {} capsules ({} nodes), {} ranks x {} threads\n\
                      coupled {:.2} ms/step ({:.1} MLUPS), bare fluid {:.2} ms/step ({:.1} MLUPS): ratio {:.2}\n\
                      per step: membrane forces {:.2} ms, contact {:.2} ms, spread {:.2} ms, fluid {:.2} ms, \
                      interpolate+move {:.2} ms",
-                    r.config, r.size[0], r.size[1], r.size[2], r.capsules, r.nodes, r.threads,
+                    r.config, r.size[0], r.size[1], r.size[2], r.capsules, r.nodes, r.ranks, r.threads,
                     r.coupled_ms_per_step, r.coupled_mlups, r.fluid_ms_per_step, r.fluid_mlups, r.ratio,
                     r.membrane_forces_ms, r.contact_ms, r.spread_ms, r.fluid_in_coupled_ms, r.interpolate_ms
                 );
