@@ -6,11 +6,9 @@
 
 mod common;
 
-use capsflow::fluid::Fluid;
-use capsflow::io::checkpoint::Checkpoint;
-use capsflow::sim::driver;
 use common::distributed::{
-    assert_same, assert_same_as_serial, copy_dir, files, perturbed, walls, without_snapshots, SIZE,
+    assert_same, assert_same_as_serial, copy_dir, files, perturb_checkpoint, without_snapshots,
+    SIZE,
 };
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -100,13 +98,7 @@ fn a_varied_flow_stopped_on_two_ranks_resumes_on_one_and_on_four_to_the_same_fil
     let cfg = config_file();
     let base = fresh("varied-base");
     run(1, &cfg, &base, &["--stop-at-step", "100"]);
-    let (path, mut ck) = driver::find_checkpoint(&base).unwrap();
-    ck.populations = perturbed::<f64>();
-    let mut probe = Fluid::<f64>::new(SIZE, 0.8, walls());
-    probe.set_raw_populations(&ck.populations, 0).unwrap();
-    ck.mass0 = probe.mass();
-    std::fs::remove_file(&path).unwrap();
-    Checkpoint::write(&ck, &driver::checkpoint_dir(&base)).unwrap();
+    perturb_checkpoint(&base);
     // The whole continuation serially, and on 2 ranks stopped at 200 then resumed on 1 and 4.
     let whole = fresh("varied-whole");
     copy_dir(&base, &whole);

@@ -8,12 +8,12 @@ mod common;
 
 use capsflow::config::{self, Precision};
 use capsflow::fluid::{Fluid, Storage};
-use capsflow::io::checkpoint::Checkpoint;
 use capsflow::parallel::{self, ThreadComm};
 use capsflow::sim::driver::{self, RunOptions};
 use capsflow::sim::{capsule_run, run_fluid_from, Outcome};
 use common::distributed::{
-    assert_same, assert_same_as_serial, copy_dir, files, perturbed, walls, without_snapshots, SIZE,
+    assert_same, assert_same_as_serial, copy_dir, files, perturb_checkpoint, perturbed, walls,
+    without_snapshots, SIZE,
 };
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -200,13 +200,7 @@ fn a_varied_flow_resumed_on_one_two_and_four_ranks_writes_the_same_files() {
     let base = fresh("varied-base");
     let out = run_on(1, &text, &base, Some(100));
     assert!(matches!(out, Outcome::Stopped { step: 100, .. }), "{out:?}");
-    let (path, mut ck) = driver::find_checkpoint(&base).unwrap();
-    ck.populations = perturbed::<f64>();
-    let mut probe = Fluid::<f64>::new(SIZE, 0.8, walls());
-    probe.set_raw_populations(&ck.populations, 0).unwrap();
-    ck.mass0 = probe.mass();
-    std::fs::remove_file(&path).unwrap();
-    Checkpoint::write(&ck, &driver::checkpoint_dir(&base)).unwrap();
+    perturb_checkpoint(&base);
     let mut results = Vec::new();
     for ranks in [1, 2, 4] {
         let dir = fresh(&format!("varied-{ranks}"));

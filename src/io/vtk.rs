@@ -92,13 +92,7 @@ fn write_appended(
 /// Image data on the lattice nodes (Origin 0, Spacing 1), point data arrays in x-fastest order.
 pub fn write_vti(path: &Path, size: [usize; 3], point_data: &[Array]) -> std::io::Result<()> {
     let [nx, ny, nz] = size;
-    let ext = format!("0 {} 0 {} 0 {}", nx - 1, ny - 1, nz - 1);
-    let head = format!(
-        "<?xml version=\"1.0\"?>\n<VTKFile type=\"ImageData\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">\n\
-         <ImageData WholeExtent=\"{ext}\" Origin=\"0 0 0\" Spacing=\"1 1 1\">\n<Piece Extent=\"{ext}\">\n\
-         <PointData>\n{{ARRAYS:0}}</PointData>\n</Piece>\n"
-    );
-    write_appended(path, &head, &[point_data], "</ImageData>\n")
+    write_vti_piece(path, size, [0, nx - 1, 0, ny - 1, 0, nz - 1], point_data)
 }
 
 /// Triangle surface: points, triangles, point and cell data.

@@ -2,7 +2,9 @@
 //! through `mpirun`): a flow that varies along every axis, and file-tree comparisons.
 
 use capsflow::fluid::{Fluid, Storage, ZBoundary};
+use capsflow::io::checkpoint::Checkpoint;
 use capsflow::lattice;
+use capsflow::sim::driver;
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -201,4 +203,17 @@ pub fn assert_same_as_serial(
 pub fn without_snapshots(mut f: BTreeMap<String, Vec<u8>>) -> BTreeMap<String, Vec<u8>> {
     f.retain(|k, _| !(k.starts_with("vtk") || k == "fluid.pvd" || k.starts_with("checkpoints")));
     f
+}
+
+/// Replaces the newest checkpoint of `dir` by one of the same step holding the flow of
+/// [`perturbed`] (and its mass as the reference of the drift check), so that the continuation
+/// varies along y: a uniform shear alone would hide a broken halo.
+pub fn perturb_checkpoint(dir: &Path) {
+    let (path, mut ck) = driver::find_checkpoint(dir).unwrap();
+    ck.populations = perturbed::<f64>();
+    let mut probe = Fluid::<f64>::new(SIZE, 0.8, walls());
+    probe.set_raw_populations(&ck.populations, 0).unwrap();
+    ck.mass0 = probe.mass();
+    std::fs::remove_file(&path).unwrap();
+    Checkpoint::write(&ck, &driver::checkpoint_dir(dir)).unwrap();
 }
