@@ -228,6 +228,12 @@ pub fn spread_window(
         sorted,
         start,
     } = buf;
+    let width = k.stencil(0.25).width as i64;
+    // Nodes whose stencil misses the window's rows are left out (SKIP): a slab of a distributed
+    // run buckets only the nodes near it. Dropping nodes keeps the order of the others, so each
+    // cell still sums in the whole-lattice order.
+    const SKIP: u32 = u32::MAX;
+    let whole = y0 == 0 && y1 == ny;
     first.clear();
     positions
         .par_iter()
@@ -235,26 +241,35 @@ pub fn spread_window(
             let s = stencil(p);
             let y = s.sy.first.rem_euclid(ny as i64) as usize;
             let z = s.sz.first.rem_euclid(nz as i64) as usize;
-            (y + ny * z) as u32
+            // Rows y … y + width − 1 (wrapped) against y0 … y1 − 1.
+            let hits = whole || (0..width as usize).any(|b| (y0..y1).contains(&((y + b) % ny)));
+            if hits {
+                (y + ny * z) as u32
+            } else {
+                SKIP
+            }
         })
         .collect_into_vec(first);
     let rows = ny * nz;
     start.clear();
     start.resize(rows + 1, 0);
-    for &r in first.iter() {
+    let mut kept = 0;
+    for &r in first.iter().filter(|&&r| r != SKIP) {
         start[r as usize + 1] += 1;
+        kept += 1;
     }
     for r in 0..rows {
         start[r + 1] += start[r];
     }
     let mut fill: Vec<usize> = start[..rows].to_vec();
-    sorted.resize(positions.len(), ([0.0; 3], [0.0; 3]));
+    sorted.resize(kept, ([0.0; 3], [0.0; 3]));
     for ((&z, p), f) in first.iter().zip(positions).zip(forces) {
-        sorted[fill[z as usize]] = (*p, *f);
-        fill[z as usize] += 1;
+        if z != SKIP {
+            sorted[fill[z as usize]] = (*p, *f);
+            fill[z as usize] += 1;
+        }
     }
     let (sorted, start) = (&*sorted, &*start);
-    let width = k.stencil(0.25).width as i64;
     field.par_slabs(SLAB_PLANES * fny, |row0, slab| {
         let z0 = row0 / fny;
         let z1 = (z0 + SLAB_PLANES).min(nz);
