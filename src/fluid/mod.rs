@@ -114,7 +114,7 @@ pub struct Fluid<S: Storage> {
     /// The force density applied in the next step (and kept after it, for [`Fluid::velocity`]).
     pub force: ForceField,
     steps: u64,
-    wall: WallExchange,
+    /// The wall exchange of the last step per row y ([`Self::wall_rows`]).
     wall_rows: Vec<WallExchange>,
     /// The velocity u of the last step in the cells of forced rows, as the collision computed
     /// it (dense index, the three components of a cell together: one cache line serves the
@@ -173,7 +173,6 @@ impl<S: Storage> Fluid<S> {
             }),
             force: ForceField::new(nx, ny, nz),
             steps: 0,
-            wall: WallExchange::default(),
             wall_rows: vec![WallExchange::default(); ny],
             step_u: None,
             step_u_at: u64::MAX,
@@ -226,9 +225,10 @@ impl<S: Storage> Fluid<S> {
     pub fn steps(&self) -> u64 {
         self.steps
     }
-    /// Momentum the fluid transferred to the walls in the last step.
+    /// Momentum the fluid transferred to the walls in the last step: the per-row exchanges
+    /// summed in row order ([`sum_wall_rows`]).
     pub fn wall_exchange(&self) -> WallExchange {
-        self.wall
+        sum_wall_rows(&self.wall_rows)
     }
 
     /// Linear index of cell (x, y, z).
@@ -434,7 +434,6 @@ impl<S: Storage> Fluid<S> {
                 }
             }
         }
-        self.wall = sum_wall_rows(&rows);
         self.wall_rows = rows;
     }
 
@@ -780,7 +779,8 @@ impl<S: Storage> Fluid<S> {
     /// (equal to μγ̇ in Couette flow). Zero for a periodic domain.
     pub fn wall_shear_stress(&self) -> (f64, f64) {
         let area = (self.nx * self.ny) as f64;
-        (-self.wall.top[0] / area, self.wall.bottom[0] / area)
+        let wall = self.wall_exchange();
+        (-wall.top[0] / area, wall.bottom[0] / area)
     }
 
     /// Density and velocity of every cell, in index order (for output).

@@ -26,18 +26,22 @@ pub enum Array<'a> {
 }
 
 impl Array<'_> {
-    fn header(&self, offset: usize) -> String {
-        let (ty, name, nc) = match self {
+    /// VTK type, name and number of components.
+    fn meta(&self) -> (&'static str, &str, usize) {
+        match self {
             Array::F64 {
                 name, components, ..
-            } => ("Float64", name, components),
+            } => ("Float64", name, *components),
             Array::F32 {
                 name, components, ..
-            } => ("Float32", name, components),
+            } => ("Float32", name, *components),
             Array::I64 {
                 name, components, ..
-            } => ("Int64", name, components),
-        };
+            } => ("Int64", name, *components),
+        }
+    }
+    fn header(&self, offset: usize) -> String {
+        let (ty, name, nc) = self.meta();
         format!(
             r#"<DataArray type="{ty}" Name="{name}" NumberOfComponents="{nc}" format="appended" offset="{offset}"/>"#
         )
@@ -175,17 +179,7 @@ pub fn write_pvti(
         nz - 1
     );
     for a in arrays {
-        let (ty, name, nc) = match a {
-            Array::F64 {
-                name, components, ..
-            } => ("Float64", name, components),
-            Array::F32 {
-                name, components, ..
-            } => ("Float32", name, components),
-            Array::I64 {
-                name, components, ..
-            } => ("Int64", name, components),
-        };
+        let (ty, name, nc) = a.meta();
         s.push_str(&format!(
             "<PDataArray type=\"{ty}\" Name=\"{name}\" NumberOfComponents=\"{nc}\"/>\n"
         ));

@@ -231,8 +231,8 @@ impl<S: Storage> FluidSolver for DistributedFluid<S> {
         if rows.end == ny {
             return ([rows.start, rows.end - 1], rho, u);
         }
-        let (mut r2, mut u2) = (Vec::with_capacity(nx * (h + 1) * nz), Vec::new());
-        u2.reserve(nx * (h + 1) * nz);
+        let mut r2 = Vec::with_capacity(nx * (h + 1) * nz);
+        let mut u2 = Vec::with_capacity(nx * (h + 1) * nz);
         for z in 0..nz {
             let k = nx * h * z;
             r2.extend_from_slice(&rho[k..k + nx * h]);

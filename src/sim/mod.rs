@@ -82,18 +82,13 @@ pub fn write_resolved(dir: &Path, l: &Loaded, d: &Derived) -> Result<()> {
 }
 
 /// The fluid's outputs of a run: `fluid.csv` and the `fluid.pvd` series of `.vti` snapshots.
-/// In a distributed run only rank 0 holds the files; every rank takes part in the scans and
-/// gathers they are written from.
+/// In a distributed run only rank 0 writes the CSV and the series (the others hold discarding
+/// writers); every rank takes part in the scans and gathers, and writes its snapshot pieces.
 pub struct FluidOutput {
-    files: Option<FluidFiles>,
-    /// Where snapshots go (every rank writes its piece there in a distributed run).
-    vtk_dir: std::path::PathBuf,
-    m0: f64,
-}
-
-struct FluidFiles {
     csv: CsvWriter,
     series: vtk::Series,
+    vtk_dir: std::path::PathBuf,
+    m0: f64,
 }
 
 impl FluidOutput {
@@ -113,18 +108,9 @@ impl FluidOutput {
         if d.vtk_every_steps > 0 {
             std::fs::create_dir_all(&vtk_dir)?;
         }
-        if !is_root() {
-            return Ok(Self {
-                files: None,
-                vtk_dir,
-                m0,
-            });
-        }
         Ok(Self {
-            files: Some(FluidFiles {
-                csv: CsvWriter::create(&dir.join("fluid.csv"), &Self::COLUMNS)?,
-                series: vtk::Series::new(dir.join("fluid.pvd")),
-            }),
+            csv: CsvWriter::create_on_root(&dir.join("fluid.csv"), &Self::COLUMNS)?,
+            series: vtk::Series::new_on_root(dir.join("fluid.pvd")),
             vtk_dir,
             m0,
         })
@@ -135,20 +121,11 @@ impl FluidOutput {
     pub fn resume(dir: &Path, m0: f64, step: u64) -> Result<Self> {
         let vtk_dir = dir.join("vtk");
         std::fs::create_dir_all(&vtk_dir)?;
-        if !is_root() {
-            return Ok(Self {
-                files: None,
-                vtk_dir,
-                m0,
-            });
-        }
         Ok(Self {
-            files: Some(FluidFiles {
-                csv: CsvWriter::resume(&dir.join("fluid.csv"), &Self::COLUMNS, step)
-                    .context("reopening fluid.csv")?,
-                series: vtk::Series::resume(dir.join("fluid.pvd"), step)
-                    .context("reopening fluid.pvd")?,
-            }),
+            csv: CsvWriter::resume_on_root(&dir.join("fluid.csv"), &Self::COLUMNS, step)
+                .context("reopening fluid.csv")?,
+            series: vtk::Series::resume_on_root(dir.join("fluid.pvd"), step)
+                .context("reopening fluid.pvd")?,
             vtk_dir,
             m0,
         })
@@ -161,10 +138,7 @@ impl FluidOutput {
 
     /// Forces `fluid.csv` to disk.
     pub fn sync(&mut self) -> Result<()> {
-        match &mut self.files {
-            Some(f) => f.csv.sync().context("syncing fluid.csv"),
-            None => Ok(()),
-        }
+        self.csv.sync().context("syncing fluid.csv")
     }
 
     /// Writes the row of `step`; returns the scan of the lattice it came from, for
@@ -177,16 +151,14 @@ impl FluidOutput {
     ) -> Result<stability::FluidScan> {
         let scan = stability::scan_fluid(fl);
         let (top, bottom) = fl.wall_shear_stress();
-        if let Some(f) = &mut self.files {
-            f.csv.row(&[
-                step as f64,
-                d.time_of(step),
-                scan.mass,
-                scan.max_speed,
-                top,
-                bottom,
-            ])?;
-        }
+        self.csv.row(&[
+            step as f64,
+            d.time_of(step),
+            scan.mass,
+            scan.max_speed,
+            top,
+            bottom,
+        ])?;
         Ok(scan)
     }
 
@@ -205,10 +177,8 @@ impl FluidOutput {
     /// Writes a `.vti` snapshot and adds it to the series.
     pub fn snapshot(&mut self, fl: &dyn FluidSolver, d: &Derived, step: u64) -> Result<()> {
         let written = write_fluid_vti(fl, &self.vtk_dir.join(format!("fluid_{step:09}.vti")))?;
-        if let Some(f) = &mut self.files {
-            let name = written.file_name().expect("a file").to_string_lossy();
-            f.series.push(d.time_of(step), &format!("vtk/{name}"))?;
-        }
+        let name = written.file_name().expect("a file").to_string_lossy();
+        self.series.push(d.time_of(step), &format!("vtk/{name}"))?;
         Ok(())
     }
 }
