@@ -159,6 +159,12 @@ pub struct CoupledBench {
     pub spread_ms: f64,
     pub fluid_in_coupled_ms: f64,
     pub interpolate_ms: f64,
+    /// On several ranks: the exchanges of ghost nodes, velocities and migrating capsules
+    /// (rank 0's time), rank 0's owned nodes at the end and the ghost nodes it received per
+    /// step.
+    pub exchange_ms: f64,
+    pub owned_nodes: usize,
+    pub ghost_nodes: Option<f64>,
 }
 
 /// Times `steps` coupled steps of the configuration, then `steps` bare fluid steps (no force
@@ -181,6 +187,9 @@ pub fn bench_coupled(
     }
     let coupled = t.elapsed().as_secs_f64() / steps as f64;
     let times = sys.times;
+    let ghosts = sys.ghost_nodes_per_step();
+    let owned_nodes = sys.capsules.num_nodes();
+    sys.replicate();
     // On several ranks (mpirun) both are distributed: rank 0's times are reported.
     let mut fluid = crate::sim::build_fluid_on(l, &d, crate::parallel::world())?;
     for _ in 0..3 {
@@ -212,6 +221,9 @@ pub fn bench_coupled(
         spread_ms: per(times.spread),
         fluid_in_coupled_ms: per(times.fluid),
         interpolate_ms: per(times.interpolate),
+        exchange_ms: per(times.exchange),
+        owned_nodes,
+        ghost_nodes: ghosts,
     })
 }
 

@@ -346,10 +346,17 @@ pub fn main() -> Result<()> {
                     "{}: {}x{}x{}, {} capsules ({} nodes), {} ranks x {} threads\n\
                      coupled {:.2} ms/step ({:.1} MLUPS), bare fluid {:.2} ms/step ({:.1} MLUPS): ratio {:.2}\n\
                      per step: membrane forces {:.2} ms, contact {:.2} ms, spread {:.2} ms, fluid {:.2} ms, \
-                     interpolate+move {:.2} ms",
+                     interpolate+move {:.2} ms{}",
                     r.config, r.size[0], r.size[1], r.size[2], r.capsules, r.nodes, r.ranks, r.threads,
                     r.coupled_ms_per_step, r.coupled_mlups, r.fluid_ms_per_step, r.fluid_mlups, r.ratio,
-                    r.membrane_forces_ms, r.contact_ms, r.spread_ms, r.fluid_in_coupled_ms, r.interpolate_ms
+                    r.membrane_forces_ms, r.contact_ms, r.spread_ms, r.fluid_in_coupled_ms, r.interpolate_ms,
+                    match r.ghost_nodes {
+                        Some(g) => format!(
+                            ", exchanges {:.2} ms\nrank 0: {} owned nodes, {:.0} ghost nodes received per step",
+                            r.exchange_ms, r.owned_nodes, g
+                        ),
+                        None => String::new(),
+                    }
                 );
             }
         }

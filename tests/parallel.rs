@@ -357,3 +357,111 @@ checkpoint_every = 1.0
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
+
+/// Three capsules on 1–4 thread ranks: A and B pushed against each other across the boundary
+/// between the slabs of y < 12 and y ≥ 12, C pushed along −y across the periodic boundary (the
+/// last rank / rank 0 boundary). Each rank must hold exactly the capsules whose centroid lies
+/// in its slab, C must migrate, A and B must touch, and the gathered state must be bitwise the
+/// serial one every 40 steps.
+#[test]
+fn capsules_are_owned_by_the_rank_of_their_centroid_migrate_and_touch_across_slabs() {
+    let text = r#"
+[domain]
+size = [24, 24, 24]
+tau = 1.0
+[flow]
+reynolds = 0.1
+[capsule]
+radius = 4.0
+mesh = 6
+capillary = 0.2
+boussinesq = 1.0
+centres = [[8.0, 7.6, 12.0], [8.0, 16.6, 12.0], [18.5, 1.5, 12.0]]
+[run]
+steps = 240
+output_every = 240
+"#;
+    let l = config::parse(text, "test", &[]).unwrap();
+    let d = capsflow::units::Derived::from_config(&l.config);
+    type Snap = (
+        Vec<[f64; 3]>,
+        Vec<[f64; 3]>,
+        Vec<[f64; 3]>,
+        Vec<[f64; 3]>,
+        Vec<f64>,
+        usize,
+    );
+    let run = |ranks: usize| {
+        ThreadComm::run(ranks, |rank| {
+            let mut sys = capsule_run::build(&l, &d, Path::new(".")).unwrap();
+            sys.node_force = vec![[0.0, 4e-4, 0.0], [0.0, -4e-4, 0.0], [0.0, -6e-4, 0.0]];
+            let slabs = parallel::YSlabs::new(24, ranks).unwrap();
+            let (mut held, mut snaps) = (Vec::new(), Vec::<Snap>::new());
+            let mut wrong = Vec::new();
+            for step in 1..=240 {
+                sys.step().unwrap();
+                let ids = sys.held();
+                for (c, &id) in ids.iter().enumerate() {
+                    let x = &sys.capsules.positions()[sys.capsules.node_range(c)];
+                    let cy = x.iter().map(|p| p[1]).sum::<f64>() / x.len() as f64;
+                    let row = (cy.rem_euclid(24.0).floor() as usize).min(23);
+                    // Collected, not asserted here: a panicking rank would leave the others
+                    // waiting in the next exchange.
+                    if slabs.owner(row) != rank {
+                        wrong.push(format!(
+                            "step {step}: capsule {id} (cy {cy}) on rank {rank}"
+                        ));
+                    }
+                }
+                held.push(ids);
+                if step % 40 == 0 {
+                    sys.replicate();
+                    snaps.push((
+                        sys.capsules.positions().to_vec(),
+                        sys.forces.clone(),
+                        sys.velocities.clone(),
+                        sys.contact_forces.clone(),
+                        sys.capsules.export_viscous_state(),
+                        sys.contact_stats.pairs,
+                    ));
+                }
+            }
+            (held, snaps, wrong)
+        })
+    };
+    let serial = run(1).remove(0).1;
+    assert!(
+        serial.iter().any(|s| s.5 > 0),
+        "A and B never touched: the test does not test contact across slabs"
+    );
+    for ranks in [2, 3, 4] {
+        let out = run(ranks);
+        let wrong: Vec<&String> = out.iter().flat_map(|o| &o.2).collect();
+        assert!(wrong.is_empty(), "{ranks} ranks: {wrong:?}");
+        for step in 0..240 {
+            let mut all: Vec<usize> = out.iter().flat_map(|(h, _, _)| h[step].clone()).collect();
+            all.sort_unstable();
+            assert_eq!(
+                all,
+                vec![0, 1, 2],
+                "{ranks} ranks, step {}: held once each",
+                step + 1
+            );
+        }
+        // C starts on rank 0 and crosses y = 0 onto the last rank.
+        let (first, last) = (&out[0].0[0], &out[ranks - 1].0[239]);
+        assert!(
+            first.contains(&2) && last.contains(&2),
+            "{ranks} ranks: capsule C did not migrate ({first:?} … {last:?})"
+        );
+        for (rank, (_, snaps, _)) in out.iter().enumerate() {
+            for (k, (a, b)) in serial.iter().zip(snaps).enumerate() {
+                assert!(
+                    a == b,
+                    "{ranks} ranks, rank {rank}: state at step {} differs from the serial run",
+                    40 * (k + 1)
+                );
+            }
+        }
+    }
+}

@@ -66,8 +66,7 @@ pub struct ContactBox {
 pub struct ContactStats {
     /// Interacting node pairs (each counted once).
     pub pairs: usize,
-    /// Smallest distance between nodes of different capsules within the cell-list reach
-    /// (∞ if none).
+    /// Smallest distance between interacting nodes (closer than δ0; ∞ if none).
     pub min_gap: f64,
     /// Nodes interacting with a wall.
     pub wall_nodes: usize,
@@ -270,6 +269,63 @@ pub fn contact_forces(
     p: &ContactParams,
     out: &mut [[f64; 3]],
 ) -> ContactStats {
+    contact_forces_counted(pos, owner, bx, p, out, |_| true).finish()
+}
+
+/// The share of a [`ContactStats`] of some of the nodes: pairs counted from each counted node
+/// (so every pair twice over all nodes), the smallest in-range distance and the wall nodes
+/// among them. Shares of disjoint node sets combine with [`PartialContactStats::combine`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PartialContactStats {
+    pub pair_ends: usize,
+    pub min_gap: f64,
+    pub wall_nodes: usize,
+}
+
+impl Default for PartialContactStats {
+    fn default() -> Self {
+        Self {
+            pair_ends: 0,
+            min_gap: f64::INFINITY,
+            wall_nodes: 0,
+        }
+    }
+}
+
+impl PartialContactStats {
+    /// The share of the union of two disjoint node sets.
+    pub fn combine(self, o: Self) -> Self {
+        Self {
+            pair_ends: self.pair_ends + o.pair_ends,
+            min_gap: self.min_gap.min(o.min_gap),
+            wall_nodes: self.wall_nodes + o.wall_nodes,
+        }
+    }
+    /// The statistics of all nodes, once every node has been counted in exactly one share.
+    pub fn finish(self) -> ContactStats {
+        ContactStats {
+            pairs: self.pair_ends / 2,
+            min_gap: self.min_gap,
+            wall_nodes: self.wall_nodes,
+        }
+    }
+}
+
+/// [`contact_forces`], with the statistics of the nodes for which `counted(i)` holds only.
+///
+/// The force on node i is the sum over its partners within δ0 in ascending node order, so it
+/// depends only on the positions of i and of its partners, not on which other nodes are given:
+/// a rank of a distributed run that holds a node together with all nodes within δ0 of it
+/// computes the node's force bitwise as a serial run does (as long as node order is the
+/// global order).
+pub fn contact_forces_counted(
+    pos: &[[f64; 3]],
+    owner: &[u32],
+    bx: &ContactBox,
+    p: &ContactParams,
+    out: &mut [[f64; 3]],
+    counted: impl Fn(usize) -> bool + Sync,
+) -> PartialContactStats {
     assert_eq!(pos.len(), owner.len());
     assert_eq!(pos.len(), out.len());
     // One capsule: no pairs, only the walls.
@@ -281,23 +337,22 @@ pub fn contact_forces(
     };
     let cells = CellList::new(pos, &members, bx, p.range);
     // Candidates in cell order, so consecutive ones share their neighbour-cell list. Each
-    // node's sum runs over its partners in the same fixed order whatever the thread count.
+    // node's partners are sorted by node index before they are summed, so the sum has the same
+    // order whatever the cells and the thread count.
     let range2 = p.range * p.range;
     let per_entry: Vec<([f64; 3], usize, f64)> = (0..cells.nodes.len())
         .into_par_iter()
         .map_init(
-            || (usize::MAX, Vec::new()),
-            |(last, nb), e| {
+            || (usize::MAX, Vec::new(), Vec::new()),
+            |(last, nb, partners), e| {
                 let i = cells.nodes[e];
                 let xi = &pos[i];
-                let mut acc = [0.0; 3];
-                let mut pairs = 0;
-                let mut gap2 = f64::INFINITY;
                 let c = cells.cell_of[e];
                 if c != *last {
                     cells.neighbours(c, bx, nb);
                     *last = c;
                 }
+                partners.clear();
                 for &c in nb.iter() {
                     for &j in &cells.nodes[cells.start[c]..cells.start[c + 1]] {
                         if owner[j] == owner[i] {
@@ -305,44 +360,48 @@ pub fn contact_forces(
                         }
                         let d = diff(xi, &pos[j], bx);
                         let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-                        gap2 = gap2.min(r2);
                         if r2 < range2 {
-                            let r = r2.sqrt();
-                            let m = p.magnitude(r);
-                            for k in 0..3 {
-                                acc[k] += m * d[k] / r;
-                            }
-                            pairs += 1;
+                            partners.push((j, d, r2));
                         }
                     }
                 }
-                (acc, pairs, gap2)
+                partners.sort_unstable_by_key(|q| q.0);
+                let mut acc = [0.0; 3];
+                let mut gap2 = f64::INFINITY;
+                for &(_, d, r2) in partners.iter() {
+                    gap2 = gap2.min(r2);
+                    let r = r2.sqrt();
+                    let m = p.magnitude(r);
+                    for k in 0..3 {
+                        acc[k] += m * d[k] / r;
+                    }
+                }
+                (acc, partners.len(), gap2)
             },
         )
         .collect();
     out.fill([0.0; 3]);
-    let mut s = ContactStats {
-        min_gap: f64::INFINITY,
-        ..Default::default()
-    };
+    let mut s = PartialContactStats::default();
     for (&i, r) in cells.nodes.iter().zip(&per_entry) {
         out[i] = r.0;
-        s.pairs += r.1;
-        s.min_gap = s.min_gap.min(r.2);
+        if counted(i) {
+            s.pair_ends += r.1;
+            s.min_gap = s.min_gap.min(r.2);
+        }
     }
-    s.pairs /= 2;
     s.min_gap = s.min_gap.sqrt();
     if let Some((lo, hi)) = bx.walls {
         s.wall_nodes = out
             .par_iter_mut()
             .zip(pos.par_iter())
-            .map(|(f, x)| {
+            .enumerate()
+            .map(|(i, (f, x))| {
                 let (ml, mh) = (
                     p.magnitude((x[2] - lo).max(1e-12)),
                     p.magnitude((hi - x[2]).max(1e-12)),
                 );
                 f[2] += ml - mh;
-                (ml != 0.0 || mh != 0.0) as usize
+                (counted(i) && (ml != 0.0 || mh != 0.0)) as usize
             })
             .sum();
     }
@@ -453,6 +512,54 @@ mod tests {
             }
         }
         out
+    }
+
+    /// What a rank of a distributed run relies on: a node's force is the same, bit for bit,
+    /// when only part of the nodes is given, as long as every node within δ0 of it is; and the
+    /// statistics of disjoint counted shares add up to those of the whole.
+    #[test]
+    fn a_force_depends_only_on_the_nodes_within_range_and_shares_add_up() {
+        let p = ContactParams {
+            range: 1.0,
+            strength: 0.01,
+        };
+        let bx = ContactBox {
+            length: [8.0, 7.0, 6.0],
+            periodic: [true, true, false],
+            walls: Some((-0.5, 5.5)),
+        };
+        let (pos, owner) = random_nodes(600, &bx, 5, 7);
+        let mut all = vec![[0.0; 3]; pos.len()];
+        let whole = contact_forces(&pos, &owner, &bx, &p, &mut all);
+        assert!(whole.pairs > 10 && whole.wall_nodes > 0, "{whole:?}");
+        // A y-band of the box as targets, the nodes within 1.5 of it as what a rank is given
+        // (in node order), the rest dropped.
+        let wrapped = |y: f64| y.rem_euclid(7.0);
+        let (lo, hi) = (2.5, 4.0);
+        let given: Vec<usize> = (0..pos.len())
+            .filter(|&i| (lo - 1.5..hi + 1.5).contains(&wrapped(pos[i][1])))
+            .collect();
+        assert!(given.len() < pos.len() * 3 / 4);
+        let sub_pos: Vec<[f64; 3]> = given.iter().map(|&i| pos[i]).collect();
+        let sub_owner: Vec<u32> = given.iter().map(|&i| owner[i]).collect();
+        let mut sub = vec![[0.0; 3]; given.len()];
+        let target = |k: usize| (lo..hi).contains(&wrapped(sub_pos[k][1]));
+        let share = contact_forces_counted(&sub_pos, &sub_owner, &bx, &p, &mut sub, target);
+        let mut checked = 0;
+        for (k, &i) in given.iter().enumerate() {
+            if target(k) {
+                assert_eq!(sub[k], all[i], "node {i}");
+                checked += 1;
+            }
+        }
+        assert!(checked > 100, "{checked}");
+        // Shares: the band and its complement, counted on the whole set, give the whole.
+        let band = |i: usize| (lo..hi).contains(&wrapped(pos[i][1]));
+        let mut f = vec![[0.0; 3]; pos.len()];
+        let a = contact_forces_counted(&pos, &owner, &bx, &p, &mut f, band);
+        let b = contact_forces_counted(&pos, &owner, &bx, &p, &mut f, |i| !band(i));
+        assert_eq!(a.combine(b).finish(), whole);
+        assert_eq!(a, share);
     }
 
     #[test]

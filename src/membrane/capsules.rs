@@ -652,6 +652,19 @@ fn split_by<'a, T>(mut s: &'a mut [T], offsets: &[usize]) -> Vec<&'a mut [T]> {
     out
 }
 
+/// Everything one capsule carries: its template, nodes, the forces and scalars of the last
+/// force pass and its Maxwell states. Capsules move between containers as parts (between the
+/// ranks of a distributed run, `crate::parallel::capsules`), unchanged bit for bit.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CapsulePart {
+    pub template: usize,
+    pub positions: Vec<[f64; 3]>,
+    pub elastic: Vec<[f64; 3]>,
+    pub viscous: Vec<[f64; 3]>,
+    pub states: Vec<MaxwellState>,
+    pub stats: CapsuleStats,
+}
+
 /// All capsules of a run (module docs).
 #[derive(Clone, Debug)]
 pub struct Capsules {
@@ -904,6 +917,58 @@ impl Capsules {
         self.states = blocks;
         Ok(())
     }
+    /// Capsule `c` as a part.
+    pub fn part(&self, c: usize) -> CapsulePart {
+        let r = self.node_range(c);
+        CapsulePart {
+            template: self.template_of[c],
+            positions: self.positions[r.clone()].to_vec(),
+            elastic: self.elastic[r.clone()].to_vec(),
+            viscous: self.viscous[r].to_vec(),
+            states: self.maxwell_states(c),
+            stats: self.stats[c],
+        }
+    }
+
+    /// A container with the parameters and templates of this one that holds `parts`, in
+    /// order. Each capsule computes its forces exactly as it did here.
+    pub fn with_parts(&self, parts: Vec<CapsulePart>) -> Result<Capsules, MembraneError> {
+        let mut out = Capsules {
+            templates: self.templates.clone(),
+            ..Capsules::new(self.params)?
+        };
+        for p in parts {
+            let tpl = out
+                .templates
+                .get(p.template)
+                .ok_or(MembraneError::NoTemplate(p.template))?;
+            let (nodes, faces) = (tpl.mesh.vertices.len(), tpl.mesh.faces.len());
+            if [p.positions.len(), p.elastic.len(), p.viscous.len()] != [nodes; 3] {
+                return Err(MembraneError::NodeCount {
+                    got: p.positions.len(),
+                    expected: nodes,
+                });
+            }
+            if p.states.len() != faces {
+                return Err(MembraneError::NodeCount {
+                    got: p.states.len(),
+                    expected: faces,
+                });
+            }
+            out.states.extend(to_lanes(&p.states));
+            out.block_offsets.push(out.states.len());
+            out.positions.extend_from_slice(&p.positions);
+            out.elastic.extend_from_slice(&p.elastic);
+            out.viscous.extend_from_slice(&p.viscous);
+            out.node_offsets.push(out.positions.len());
+            out.face_offsets
+                .push(out.face_offsets.last().unwrap() + faces);
+            out.template_of.push(p.template);
+            out.stats.push(p.stats);
+        }
+        Ok(out)
+    }
+
     /// Forgets the viscous history: S_M = 0 and C_prev = the current C for every face.
     pub fn reset_viscous_history(&mut self) {
         let mut blocks = Vec::with_capacity(self.states.len());

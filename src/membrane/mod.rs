@@ -28,8 +28,8 @@ pub mod tensor;
 pub mod volume;
 
 pub use capsules::{
-    capsule_energy, capsule_face_fields, capsule_forces, CapsuleStats, Capsules, FaceField,
-    LawKind, MembraneError, MembraneParams, Model, Template,
+    capsule_energy, capsule_face_fields, capsule_forces, CapsulePart, CapsuleStats, Capsules,
+    FaceField, LawKind, MembraneError, MembraneParams, Model, Template,
 };
 pub use law::{pk1_to_nodal_forces, ElasticLaw, Law, LawResponse};
 pub use maxwell_viscosity::{MaxwellState, Viscosity};

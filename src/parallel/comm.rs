@@ -22,6 +22,9 @@ pub trait Comm: Send + Sync {
     fn ring_exchange(&self, to_prev: &[f64], to_next: &[f64]) -> (Vec<f64>, Vec<f64>);
     /// Every rank's `local`, in rank order, on every rank.
     fn all_gather(&self, local: &[f64]) -> Vec<Vec<f64>>;
+    /// Personalised exchange: `sends[q]` goes to rank q (`sends` has one entry per rank);
+    /// returns what every rank sent to this one, in rank order.
+    fn all_to_all(&self, sends: &[Vec<f64>]) -> Vec<Vec<f64>>;
     /// Every rank's `local`, in rank order, on rank 0; `None` on the others.
     fn gather_bytes(&self, local: &[u8]) -> Option<Vec<Vec<u8>>>;
     /// The largest of every rank's `v`.
@@ -72,6 +75,8 @@ struct Hub {
     size: usize,
     barrier: Barrier,
     floats: Mutex<Vec<[Vec<f64>; 2]>>,
+    /// `posts[from][to]` of an all-to-all exchange.
+    posts: Mutex<Vec<Vec<Vec<f64>>>>,
     bytes: Mutex<Vec<Vec<u8>>>,
     ints: Mutex<Vec<i64>>,
 }
@@ -84,6 +89,7 @@ impl ThreadComm {
             size,
             barrier: Barrier::new(size),
             floats: Mutex::new(vec![[Vec::new(), Vec::new()]; size]),
+            posts: Mutex::new(vec![Vec::new(); size]),
             bytes: Mutex::new(vec![Vec::new(); size]),
             ints: Mutex::new(vec![0; size]),
         });
@@ -155,6 +161,21 @@ impl Comm for ThreadComm {
         self.hub.barrier.wait();
         out
     }
+    fn all_to_all(&self, sends: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        assert_eq!(sends.len(), self.hub.size, "one buffer per rank");
+        self.hub.posts.lock().unwrap()[self.rank] = sends.to_vec();
+        self.hub.barrier.wait();
+        let out = self
+            .hub
+            .posts
+            .lock()
+            .unwrap()
+            .iter()
+            .map(|from| from[self.rank].clone())
+            .collect();
+        self.hub.barrier.wait();
+        out
+    }
     fn gather_bytes(&self, local: &[u8]) -> Option<Vec<Vec<u8>>> {
         self.hub.bytes.lock().unwrap()[self.rank] = local.to_vec();
         self.hub.barrier.wait();
@@ -201,6 +222,13 @@ mod tests {
                 let all = c.all_gather(&vec![r; rank + 1]);
                 for (k, v) in all.iter().enumerate() {
                     assert_eq!(v, &vec![k as f64; k + 1]);
+                }
+                // Rank r sends to q the values [r, q] repeated r + 1 times.
+                let sends: Vec<Vec<f64>> =
+                    (0..size).map(|q| [r, q as f64].repeat(rank + 1)).collect();
+                let got = c.all_to_all(&sends);
+                for (q, v) in got.iter().enumerate() {
+                    assert_eq!(v, &[q as f64, r].repeat(q + 1));
                 }
                 let g = c.gather_bytes(&[rank as u8; 2]);
                 assert_eq!(g.is_some(), rank == 0);

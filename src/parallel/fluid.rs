@@ -330,10 +330,9 @@ impl<S: Storage> FluidSolver for DistributedFluid<S> {
             &window,
         );
     }
-    /// Every node is interpolated by the rank holding the row where its stencil starts, from
-    /// its own step velocities and those of the next slab's first w − 1 rows (received in a
-    /// ring exchange); the velocities are then gathered, so every rank has all of them, each
-    /// computed exactly as the serial interpolation computes it. Collective.
+    /// Every node is interpolated by the rank holding the row where its stencil starts
+    /// ([`FluidSolver::interpolate_own`]); the velocities are then gathered, so every rank has
+    /// all of them, each computed exactly as the serial interpolation computes it. Collective.
     fn interpolate(
         &self,
         grid: &Grid,
@@ -341,6 +340,29 @@ impl<S: Storage> FluidSolver for DistributedFluid<S> {
         positions: &[[f64; 3]],
         out: &mut [[f64; 3]],
     ) {
+        let mine = self.interpolate_own(grid, k, positions, out);
+        let mut buf = Vec::with_capacity(4 * mine.len());
+        for &n in &mine {
+            buf.extend_from_slice(&[n as f64, out[n][0], out[n][1], out[n][2]]);
+        }
+        for part in self.comm.all_gather(&buf) {
+            for c in part.chunks_exact(4) {
+                out[c[0] as usize] = [c[1], c[2], c[3]];
+            }
+        }
+    }
+    fn own_rows(&self) -> std::ops::Range<usize> {
+        self.rows()
+    }
+    /// The nodes whose stencil starts in this slab, from its own step velocities and those of
+    /// the next slab's first w − 1 rows (received in a ring exchange). Collective.
+    fn interpolate_own(
+        &self,
+        grid: &Grid,
+        k: KernelKind,
+        positions: &[[f64; 3]],
+        out: &mut [[f64; 3]],
+    ) -> Vec<usize> {
         let [nx, ny, nz] = self.size;
         let rows = self.rows();
         let need = k.stencil(0.25).width - 1;
@@ -372,15 +394,6 @@ impl<S: Storage> FluidSolver for DistributedFluid<S> {
                 [above[at], above[at + 1], above[at + 2]]
             }
         };
-        let mine = ibm::interpolate_starting_in(grid, k, positions, rows.clone(), velocity, out);
-        let mut buf = Vec::with_capacity(4 * mine.len());
-        for &n in &mine {
-            buf.extend_from_slice(&[n as f64, out[n][0], out[n][1], out[n][2]]);
-        }
-        for part in self.comm.all_gather(&buf) {
-            for c in part.chunks_exact(4) {
-                out[c[0] as usize] = [c[1], c[2], c[3]];
-            }
-        }
+        ibm::interpolate_starting_in(grid, k, positions, rows.clone(), velocity, out)
     }
 }

@@ -8,9 +8,10 @@
 //! ([`decomposition`], [`crate::fluid::stats`]). Rank 0 writes every file; the others compute
 //! and take part in the collectives.
 //!
-//! Fluid-only runs are distributed; capsule runs on several ranks are refused with an error
-//! until the capsules are (owned by the rank holding their centroid, with ghost nodes).
+//! Capsules are owned by the rank holding their centroid, with ghost nodes near each slab and
+//! migration ([`capsules`]).
 
+pub mod capsules;
 pub mod comm;
 pub mod decomposition;
 pub mod fluid;

@@ -3,7 +3,7 @@
 //! each rank, only the main thread calls MPI.
 
 use super::Comm;
-use mpi::datatype::PartitionMut;
+use mpi::datatype::{Partition, PartitionMut};
 use mpi::point_to_point as p2p;
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
@@ -113,6 +113,25 @@ impl Comm for MpiComm {
             self.world.all_gather_varcount_into(local, &mut part);
         }
         split(&buf, &counts)
+    }
+    fn all_to_all(&self, sends: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        let n = self.world.size() as usize;
+        assert_eq!(sends.len(), n, "one buffer per rank");
+        let send_counts: Vec<Count> = sends.iter().map(|s| s.len() as Count).collect();
+        let mut recv_counts = vec![0 as Count; n];
+        self.world
+            .all_to_all_into(&send_counts[..], &mut recv_counts[..]);
+        let flat: Vec<f64> = sends.concat();
+        let send_displs = displacements(&send_counts);
+        let recv_displs = displacements(&recv_counts);
+        let total: Count = recv_counts.iter().sum();
+        let mut buf = vec![0.0; total as usize];
+        {
+            let part = Partition::new(&flat[..], &send_counts[..], &send_displs[..]);
+            let mut into = PartitionMut::new(&mut buf[..], &recv_counts[..], &recv_displs[..]);
+            self.world.all_to_all_varcount_into(&part, &mut into);
+        }
+        split(&buf, &recv_counts)
     }
     fn gather_bytes(&self, local: &[u8]) -> Option<Vec<Vec<u8>>> {
         let root = self.world.process_at_rank(0);

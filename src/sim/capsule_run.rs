@@ -425,6 +425,8 @@ impl driver::Stepper for CapsuleRun<'_> {
         )?)
     }
     fn output(&mut self, step: u64) -> Result<String> {
+        // Outputs and checks read every capsule (gathered on every rank of a distributed run).
+        self.sys.replicate();
         let scan = self.fluid_out.record(&*self.sys.fluid, self.d, step)?;
         let shapes = self.sys.capsules.shapes();
         let stresslets: Vec<Stresslets> = shapes
@@ -450,8 +452,9 @@ impl driver::Stepper for CapsuleRun<'_> {
     }
     fn snapshot(&mut self, step: u64) -> Result<()> {
         let name = format!("membranes_{step:09}.vtp");
+        self.sys.replicate();
         if is_root() {
-            // Every rank holds every membrane; rank 0 writes them.
+            // Every rank holds every membrane now; rank 0 writes them.
             write_membrane_vtp(&self.sys, &self.vtk_dir.join(&name))?;
         }
         self.membrane_series
@@ -461,6 +464,7 @@ impl driver::Stepper for CapsuleRun<'_> {
     fn diagnostic(&mut self, dir: &Path) -> Result<Vec<std::path::PathBuf>> {
         let fluid = crate::sim::write_fluid_vti(&*self.sys.fluid, &dir.join("fluid.vti"))?;
         let membranes = dir.join("membranes.vtp");
+        self.sys.replicate();
         if is_root() {
             write_membrane_vtp(&self.sys, &membranes)?;
         }
@@ -471,7 +475,8 @@ impl driver::Stepper for CapsuleRun<'_> {
         self.caps_csv.sync().context("syncing capsules.csv")?;
         self.susp_csv.sync().context("syncing suspension.csv")
     }
-    fn checkpoint(&self, step: u64) -> Checkpoint {
+    fn checkpoint(&mut self, step: u64) -> Checkpoint {
+        self.sys.replicate();
         let mut ck = fluid_checkpoint(
             &*self.sys.fluid,
             step,

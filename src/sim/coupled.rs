@@ -12,6 +12,7 @@ use crate::config::KernelKind;
 use crate::contact::{contact_forces, ContactBox, ContactParams, ContactStats};
 use crate::ibm::{self, Grid, WallError};
 use crate::membrane::Capsules;
+use crate::parallel::capsules::{self as owned, Ownership};
 use crate::sim::FluidSolver;
 use std::time::Instant;
 
@@ -23,6 +24,9 @@ pub struct PhaseTimes {
     pub spread: f64,
     pub fluid: f64,
     pub interpolate: f64,
+    /// Distributed runs: the exchanges of ghost nodes, of their velocities and of migrating
+    /// capsules between ranks (not counted in the phases above).
+    pub exchange: f64,
 }
 
 /// Fluid plus capsules, advanced together.
@@ -42,12 +46,16 @@ pub struct Coupled {
     pub times: PhaseTimes,
     /// Contact law and box; contact forces of the last step, separately (for the stresslet).
     pub contact: ContactParams,
-    contact_box: ContactBox,
-    owner: Vec<u32>,
+    pub(crate) contact_box: ContactBox,
+    pub(crate) owner: Vec<u32>,
     pub contact_forces: Vec<[f64; 3]>,
     /// What the last contact pass found.
     pub contact_stats: ContactStats,
-    spread_buffers: ibm::SpreadBuffers,
+    pub(crate) spread_buffers: ibm::SpreadBuffers,
+    /// Which capsules this rank holds, when the fluid is distributed over ranks
+    /// ([`crate::parallel::capsules`]); `None` in a serial run. The per-node and per-capsule
+    /// vectors above always refer to the capsules held.
+    pub(crate) ranks: Option<Ownership>,
 }
 
 impl Coupled {
@@ -74,6 +82,10 @@ impl Coupled {
         }
         let contact = ContactParams::paper(capsules.params().k_s);
         fluid.keep_step_velocity(true);
+        let counts: Vec<usize> = (0..capsules.len())
+            .map(|c| capsules.node_range(c).len())
+            .collect();
+        let ranks = Ownership::new(crate::parallel::world(), &*fluid, &counts);
         Self {
             fluid,
             capsules,
@@ -89,6 +101,38 @@ impl Coupled {
             contact_forces: vec![[0.0; 3]; n],
             contact_stats: ContactStats::default(),
             spread_buffers: ibm::SpreadBuffers::default(),
+            ranks,
+        }
+    }
+
+    /// Makes every capsule present on this rank (collective in a distributed run; nothing in a
+    /// serial one): outputs, checks and checkpoints read all capsules. The next step keeps only
+    /// the owned ones again.
+    pub fn replicate(&mut self) {
+        owned::replicate(self)
+    }
+
+    /// Checks this rank's nodes (finite, stencils between the walls) and agrees with the other
+    /// ranks; if any rank found a bad node, every rank gathers all capsules, so that the
+    /// checks that follow ([`crate::sim::stability::check_nodes`], [`Coupled::check_inside`])
+    /// report the same node on all of them. Once per step; nothing in a serial run.
+    pub fn agree_nodes(&mut self) {
+        let Some(o) = &self.ranks else { return };
+        if o.replicated || o.agreed {
+            return;
+        }
+        let bad = self
+            .capsules
+            .positions()
+            .iter()
+            .any(|p| !p.iter().all(|v| v.is_finite()))
+            || self.check_inside().is_err();
+        let any = o.comm.max_i64(bad as i64) != 0;
+        if any {
+            self.replicate();
+        }
+        if let Some(o) = &mut self.ranks {
+            o.agreed = true;
         }
     }
 
@@ -109,6 +153,15 @@ impl Coupled {
 
     /// One coupled step.
     pub fn step(&mut self) -> Result<(), WallError> {
+        if self.ranks.is_some() {
+            self.agree_nodes();
+            self.check_inside()?;
+            owned::step_owned(self);
+            if let Some(o) = &mut self.ranks {
+                o.agreed = false;
+            }
+            return Ok(());
+        }
         let t0 = Instant::now();
         self.check_inside()?;
         self.capsules.compute_forces(1.0);
@@ -183,6 +236,24 @@ impl Coupled {
             viscous: st(&self.capsules.viscous_forces()[r.clone()]),
             contact: st(&self.contact_forces[r]),
         }
+    }
+
+    /// Global indices of the capsules this rank holds (ascending): all of them in a serial run
+    /// and after [`Coupled::replicate`], else the owned ones. `self.capsules` holds them in
+    /// this order.
+    pub fn held(&self) -> Vec<usize> {
+        match &self.ranks {
+            Some(o) => o.ids.clone(),
+            None => (0..self.capsules.len()).collect(),
+        }
+    }
+
+    /// Distributed runs: the nodes this rank received per step beyond its owned ones (ghosts),
+    /// averaged over the steps so far; `None` in a serial run.
+    pub fn ghost_nodes_per_step(&self) -> Option<f64> {
+        self.ranks
+            .as_ref()
+            .map(|o| o.ghost_nodes as f64 / o.steps.max(1) as f64)
     }
 
     /// Owner capsule of every node.

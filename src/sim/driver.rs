@@ -26,7 +26,7 @@ pub trait Stepper {
     /// Forces the rows written so far to disk.
     fn sync_outputs(&mut self) -> Result<()>;
     /// The state after `step`.
-    fn checkpoint(&self, step: u64) -> Checkpoint;
+    fn checkpoint(&mut self, step: u64) -> Checkpoint;
     /// Lattice cells (for MLUPS).
     fn cells(&self) -> usize;
 }

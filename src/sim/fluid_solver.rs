@@ -56,6 +56,26 @@ pub trait FluidSolver: Send + Sync {
     /// The velocity of the last step interpolated to `positions` ([`ibm::interpolate`] over
     /// [`Fluid::step_velocity`]).
     fn interpolate(&self, grid: &Grid, k: KernelKind, positions: &[[f64; 3]], out: &mut [[f64; 3]]);
+    /// The lattice rows y this process holds: all of them for a serial fluid, the slab of one
+    /// rank for a distributed one.
+    fn own_rows(&self) -> std::ops::Range<usize> {
+        0..self.size()[1]
+    }
+    /// Interpolates only the nodes whose stencil starts in [`FluidSolver::own_rows`], exactly
+    /// as [`FluidSolver::interpolate`] does, and returns their indices (ascending); the other
+    /// entries of `out` are left as they are. Collective (the velocity halo), but nothing is
+    /// gathered: the capsules owned by ranks (`crate::parallel::capsules`) send the velocities
+    /// to the nodes' owners themselves.
+    fn interpolate_own(
+        &self,
+        grid: &Grid,
+        k: KernelKind,
+        positions: &[[f64; 3]],
+        out: &mut [[f64; 3]],
+    ) -> Vec<usize> {
+        self.interpolate(grid, k, positions, out);
+        (0..positions.len()).collect()
+    }
 }
 
 impl<S: Storage> FluidSolver for Fluid<S> {

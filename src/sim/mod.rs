@@ -266,7 +266,7 @@ impl driver::Stepper for FluidRun<'_> {
     fn sync_outputs(&mut self) -> Result<()> {
         self.out.sync()
     }
-    fn checkpoint(&self, step: u64) -> Checkpoint {
+    fn checkpoint(&mut self, step: u64) -> Checkpoint {
         fluid_checkpoint(&*self.fl, step, self.out.mass0(), &self.config, "")
     }
     fn cells(&self) -> usize {

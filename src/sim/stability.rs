@@ -516,6 +516,7 @@ pub fn node_outside(sys: &Coupled, e: &WallError, at: When) -> Instability {
 /// One coupled step with its per-step checks: finite nodes before it, every stencil between
 /// the walls (the step's own check).
 pub fn coupled_step(sys: &mut Coupled, at: When) -> Result<(), Instability> {
+    sys.agree_nodes();
     check_nodes(sys, at)?;
     sys.step().map_err(|e| node_outside(sys, &e, at))
 }
