@@ -6,7 +6,7 @@
 //! nearest face of each pixel. Pixel centres inside a projected triangle are covered, so the
 //! silhouette of a mesh is its exact projection at the image's resolution.
 
-use crate::io::vtp_read::{read_vtp, Surface};
+use crate::io::vtp_read::{read_surface, Surface};
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 
@@ -326,9 +326,10 @@ pub fn snapshots(dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
         let e = e.with_context(|| format!("listing {}", vtk.display()))?;
         let name = e.file_name();
         let Some(name) = name.to_str() else { continue };
+        // `membranes_<step>.vtp`, or `.pvtp` with per-rank pieces `membranes_<step>_r<k>.vtp`.
         let step = name
             .strip_prefix("membranes_")
-            .and_then(|s| s.strip_suffix(".vtp"))
+            .and_then(|s| s.strip_suffix(".vtp").or_else(|| s.strip_suffix(".pvtp")))
             .and_then(|s| s.parse::<u64>().ok());
         if let Some(step) = step {
             out.push((step, e.path()));
@@ -351,7 +352,7 @@ pub fn render_run(
     let snaps = snapshots(dir)?;
     let Some(last) = snaps.last() else {
         bail!(
-            "{} has no membrane snapshots (vtk/membranes_<step>.vtp); run with run.vtk_every > 0",
+            "{} has no membrane snapshots (vtk/membranes_<step>.vtp or .pvtp); run with run.vtk_every > 0",
             dir.join("vtk").display()
         );
     };
@@ -375,7 +376,7 @@ pub fn render_run(
             ),
         },
     };
-    let mut surface = read_vtp(&path)?;
+    let mut surface = read_surface(&path)?;
     anyhow::ensure!(
         !surface.triangles.is_empty(),
         "{} holds no triangles",
@@ -409,6 +410,7 @@ pub fn render_run(
 mod tests {
     use super::*;
     use crate::io::vtk::write_vtp;
+    use crate::io::vtp_read::read_vtp;
     use crate::membrane::Mesh;
 
     /// An ellipsoid of semi-axes (a, b, c) written by `write_vtp` and read back.
@@ -433,6 +435,49 @@ mod tests {
         let s = read_vtp(&p).unwrap();
         std::fs::remove_dir_all(&dir).ok();
         s
+    }
+
+    /// A distributed snapshot: two pieces and their `.pvtp` read back as one surface, the
+    /// second piece's triangles renumbered after the first's points, and listed as step 3.
+    #[test]
+    fn a_pvtp_snapshot_is_read_as_its_pieces_joined() {
+        let dir = std::env::temp_dir().join(format!("capsflow-render-pvtp-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("vtk")).unwrap();
+        let a = ellipsoid(3.0, 3.0, 3.0, [10.0, 10.0, 10.0]);
+        let b = ellipsoid(2.0, 3.0, 4.0, [30.0, 10.0, 10.0]);
+        let mut pieces = Vec::new();
+        for (r, (s, id)) in [(&a, 4i64), (&b, 1)].into_iter().enumerate() {
+            let ids = vec![id; s.points.len()];
+            let cap = [crate::io::vtk::Array::I64 {
+                name: "capsule",
+                components: 1,
+                data: &ids,
+            }];
+            let name = format!("membranes_000000003_r{r}.vtp");
+            write_vtp(
+                &dir.join("vtk").join(&name),
+                &s.points,
+                &s.triangles,
+                &cap,
+                &[],
+            )
+            .unwrap();
+            pieces.push(name);
+        }
+        let master = dir.join("vtk/membranes_000000003.pvtp");
+        crate::io::vtk::write_pvtp(&master, &pieces, &[], &[]).unwrap();
+        let joined = read_surface(&master).unwrap();
+        let n = a.points.len();
+        assert_eq!(joined.points.len(), n + b.points.len());
+        assert_eq!(joined.points[n], b.points[0]);
+        assert_eq!(
+            joined.triangles[a.triangles.len()],
+            b.triangles[0].map(|v| v + n as u32)
+        );
+        let ids = joined.capsule.unwrap();
+        assert_eq!((ids[0], ids[n]), (4, 1));
+        assert_eq!(snapshots(&dir).unwrap(), vec![(3, master)]);
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

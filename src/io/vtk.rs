@@ -1,4 +1,5 @@
-//! VTK XML writers (ImageData `.vti`, PolyData `.vtp`, and `.pvd` collections), written by hand:
+//! VTK XML writers (ImageData `.vti`, PolyData `.vtp`, their parallel masters `.pvti`/`.pvtp`,
+//! and `.pvd` collections), written by hand:
 //! the format is a few lines of XML plus appended raw little-endian binary blocks, each
 //! preceded by its byte count (header_type UInt64). ParaView and VTK read these directly.
 
@@ -191,6 +192,40 @@ pub fn write_pvti(
     }
     s.push_str("</PImageData>\n</VTKFile>\n");
     let tmp = path.with_extension("pvti.tmp");
+    std::fs::write(&tmp, s)?;
+    std::fs::rename(tmp, path)
+}
+
+/// The `.pvtp` master of a distributed surface: its pieces (files relative to the master), and
+/// the names, types and components of their point- and cell-data arrays (data unused).
+pub fn write_pvtp(
+    path: &Path,
+    pieces: &[String],
+    point_data: &[Array],
+    cell_data: &[Array],
+) -> std::io::Result<()> {
+    let mut s = String::from(
+        "<?xml version=\"1.0\"?>\n<VTKFile type=\"PPolyData\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">\n\
+         <PPolyData GhostLevel=\"0\">\n",
+    );
+    for (tag, arrays) in [("PPointData", point_data), ("PCellData", cell_data)] {
+        s.push_str(&format!("<{tag}>\n"));
+        for a in arrays {
+            let (ty, name, nc) = a.meta();
+            s.push_str(&format!(
+                "<PDataArray type=\"{ty}\" Name=\"{name}\" NumberOfComponents=\"{nc}\"/>\n"
+            ));
+        }
+        s.push_str(&format!("</{tag}>\n"));
+    }
+    s.push_str(
+        "<PPoints>\n<PDataArray type=\"Float64\" Name=\"Points\" NumberOfComponents=\"3\"/>\n</PPoints>\n",
+    );
+    for file in pieces {
+        s.push_str(&format!("<Piece Source=\"{file}\"/>\n"));
+    }
+    s.push_str("</PPolyData>\n</VTKFile>\n");
+    let tmp = path.with_extension("pvtp.tmp");
     std::fs::write(&tmp, s)?;
     std::fs::rename(tmp, path)
 }

@@ -57,6 +57,51 @@ pub fn read_vtp(path: &Path) -> Result<Surface, VtpError> {
     })
 }
 
+/// Reads a membrane snapshot: a `.vtp`, or the `.pvtp` master of a distributed run, whose
+/// pieces (one per rank) are read and joined in the order listed.
+pub fn read_surface(path: &Path) -> Result<Surface, VtpError> {
+    if path.extension().is_none_or(|e| e != "pvtp") {
+        return read_vtp(path);
+    }
+    let text = std::fs::read_to_string(path).map_err(|source| VtpError::Io {
+        path: path.display().to_string(),
+        source,
+    })?;
+    let format = |message: String| VtpError::Format {
+        path: path.display().to_string(),
+        message,
+    };
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let mut out = Surface {
+        points: Vec::new(),
+        triangles: Vec::new(),
+        capsule: Some(Vec::new()),
+    };
+    let mut pieces = 0;
+    for tag in text.split('<').filter(|t| t.starts_with("Piece ")) {
+        let src = attr(tag, "Source").ok_or_else(|| format("a <Piece> without Source".into()))?;
+        let piece = read_vtp(&dir.join(&src))?;
+        let base =
+            u32::try_from(out.points.len()).map_err(|_| format("more than 2^32 points".into()))?;
+        out.triangles.extend(
+            piece
+                .triangles
+                .iter()
+                .map(|t| [t[0] + base, t[1] + base, t[2] + base]),
+        );
+        match (&mut out.capsule, piece.capsule) {
+            (Some(all), Some(ids)) => all.extend(ids),
+            (c, _) => *c = None,
+        }
+        out.points.extend(piece.points);
+        pieces += 1;
+    }
+    if pieces == 0 {
+        return Err(format("no <Piece Source=…> entries".into()));
+    }
+    Ok(out)
+}
+
 /// Parses the bytes of a `.vtp` (see the module doc).
 pub fn parse_vtp(bytes: &[u8]) -> Result<Surface, String> {
     let end = bytes.trim_ascii_end();

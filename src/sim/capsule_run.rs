@@ -203,9 +203,14 @@ fn write_capsule_rows(
     Ok(())
 }
 
-/// Membranes as one `.vtp` (all capsules): node force and velocity, capsule id; per-face strain
-/// invariants, energy density and stresses.
-fn write_membrane_vtp(sys: &Coupled, path: &Path) -> Result<()> {
+/// The capsules held as one `.vtp` (all of them, or a rank's piece of a distributed snapshot):
+/// node force and velocity, capsule id; per-face strain invariants, energy density and
+/// stresses. With `master` = (path, pieces), also the `.pvtp` that lists the pieces.
+fn write_membrane_vtp(
+    sys: &Coupled,
+    path: &Path,
+    master: Option<(&Path, &[String])>,
+) -> Result<()> {
     let caps = &sys.capsules;
     let mut tris = Vec::with_capacity(caps.num_faces());
     let mut i1 = Vec::new();
@@ -215,6 +220,7 @@ fn write_membrane_vtp(sys: &Coupled, path: &Path) -> Result<()> {
     let mut te = Vec::new();
     let mut tv = Vec::new();
     let mut cid = Vec::with_capacity(caps.num_nodes());
+    let ids = sys.held();
     for c in 0..caps.len() {
         let off = caps.node_range(c).start as u32;
         for f in caps.faces_of(c) {
@@ -228,65 +234,65 @@ fn write_membrane_vtp(sys: &Coupled, path: &Path) -> Result<()> {
             te.extend(tension_matrix(&ff.elastic_tension));
             tv.extend(tension_matrix(&ff.viscous_tension));
         }
-        cid.extend(std::iter::repeat_n(c as i64, caps.node_range(c).len()));
+        cid.extend(std::iter::repeat_n(ids[c] as i64, caps.node_range(c).len()));
     }
     let force: Vec<f64> = sys.forces.iter().flatten().copied().collect();
     let vel: Vec<f64> = sys.velocities.iter().flatten().copied().collect();
-    vtk::write_vtp(
-        path,
-        caps.positions(),
-        &tris,
-        &[
-            Array::F64 {
-                name: "force",
-                components: 3,
-                data: &force,
-            },
-            Array::F64 {
-                name: "velocity",
-                components: 3,
-                data: &vel,
-            },
-            Array::I64 {
-                name: "capsule",
-                components: 1,
-                data: &cid,
-            },
-        ],
-        &[
-            Array::F64 {
-                name: "I1",
-                components: 1,
-                data: &i1,
-            },
-            Array::F64 {
-                name: "I2",
-                components: 1,
-                data: &i2,
-            },
-            Array::F64 {
-                name: "area_ratio",
-                components: 1,
-                data: &jac,
-            },
-            Array::F64 {
-                name: "energy_density",
-                components: 1,
-                data: &w,
-            },
-            Array::F64 {
-                name: "elastic_tension",
-                components: 9,
-                data: &te,
-            },
-            Array::F64 {
-                name: "viscous_tension",
-                components: 9,
-                data: &tv,
-            },
-        ],
-    )
-    .with_context(|| format!("writing {}", path.display()))
+    let point_data = [
+        Array::F64 {
+            name: "force",
+            components: 3,
+            data: &force,
+        },
+        Array::F64 {
+            name: "velocity",
+            components: 3,
+            data: &vel,
+        },
+        Array::I64 {
+            name: "capsule",
+            components: 1,
+            data: &cid,
+        },
+    ];
+    let cell_data = [
+        Array::F64 {
+            name: "I1",
+            components: 1,
+            data: &i1,
+        },
+        Array::F64 {
+            name: "I2",
+            components: 1,
+            data: &i2,
+        },
+        Array::F64 {
+            name: "area_ratio",
+            components: 1,
+            data: &jac,
+        },
+        Array::F64 {
+            name: "energy_density",
+            components: 1,
+            data: &w,
+        },
+        Array::F64 {
+            name: "elastic_tension",
+            components: 9,
+            data: &te,
+        },
+        Array::F64 {
+            name: "viscous_tension",
+            components: 9,
+            data: &tv,
+        },
+    ];
+    if let Some((m, pieces)) = master {
+        vtk::write_pvtp(m, pieces, &point_data, &cell_data)
+            .with_context(|| format!("writing {}", m.display()))?;
+    }
+    vtk::write_vtp(path, caps.positions(), &tris, &point_data, &cell_data)
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 /// [xx, yy, zz, xy, xz, yz] as a row-major 3×3 tensor (ParaView's 9-component layout).
@@ -451,12 +457,27 @@ impl driver::Stepper for CapsuleRun<'_> {
         Ok(format!("<D> {mean_d:.4} mu_r {mu_r:.4}"))
     }
     fn snapshot(&mut self, step: u64) -> Result<()> {
-        let name = format!("membranes_{step:09}.vtp");
-        self.sys.replicate();
-        if is_root() {
-            // Every rank holds every membrane now; rank 0 writes them.
-            write_membrane_vtp(&self.sys, &self.vtk_dir.join(&name))?;
-        }
+        let name = match crate::parallel::world().filter(|_| self.sys.is_distributed()) {
+            // Each rank writes its own capsules, rank 0 also the master listing the pieces.
+            Some(comm) => {
+                self.sys.own();
+                let stem = format!("membranes_{step:09}");
+                let piece = |r: usize| format!("{stem}_r{r}.vtp");
+                let pieces: Vec<String> = (0..comm.size()).map(piece).collect();
+                let master = self.vtk_dir.join(format!("{stem}.pvtp"));
+                write_membrane_vtp(
+                    &self.sys,
+                    &self.vtk_dir.join(piece(comm.rank())),
+                    is_root().then_some((master.as_path(), pieces.as_slice())),
+                )?;
+                format!("{stem}.pvtp")
+            }
+            None => {
+                let name = format!("membranes_{step:09}.vtp");
+                write_membrane_vtp(&self.sys, &self.vtk_dir.join(&name), None)?;
+                name
+            }
+        };
         self.membrane_series
             .push(self.d.time_of(step), &format!("vtk/{name}"))?;
         self.fluid_out.snapshot(&*self.sys.fluid, self.d, step)
@@ -466,7 +487,7 @@ impl driver::Stepper for CapsuleRun<'_> {
         let membranes = dir.join("membranes.vtp");
         self.sys.replicate();
         if is_root() {
-            write_membrane_vtp(&self.sys, &membranes)?;
+            write_membrane_vtp(&self.sys, &membranes, None)?;
         }
         Ok(vec![fluid, membranes])
     }

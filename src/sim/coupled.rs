@@ -112,6 +112,17 @@ impl Coupled {
         owned::replicate(self)
     }
 
+    /// Keeps only the capsules this rank owns (after [`Coupled::replicate`]; no collective,
+    /// nothing in a serial run).
+    pub fn own(&mut self) {
+        owned::own(self)
+    }
+
+    /// Whether the capsules are shared between ranks (the fluid is distributed).
+    pub fn is_distributed(&self) -> bool {
+        self.ranks.is_some()
+    }
+
     /// Checks this rank's nodes (finite, stencils between the walls) and agrees with the other
     /// ranks; if any rank found a bad node, every rank gathers all capsules, so that the
     /// checks that follow ([`crate::sim::stability::check_nodes`], [`Coupled::check_inside`])

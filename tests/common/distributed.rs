@@ -159,6 +159,114 @@ pub fn assemble_pvti(path: &Path, whole: [usize; 3]) -> Vec<Vec<u8>> {
     out
 }
 
+/// The data arrays of a `.vtp` file's bytes, in file order: (name, per point or per cell, the
+/// appended block), with the piece's numbers of points and polygons.
+pub fn vtp_blocks_of(bytes: &[u8]) -> (usize, usize, Vec<(String, bool, Vec<u8>)>) {
+    let marker = b"encoding=\"raw\">\n_";
+    let at = bytes
+        .windows(marker.len())
+        .position(|w| w == marker)
+        .unwrap();
+    let head = String::from_utf8_lossy(&bytes[..at]).to_string();
+    let attr = |tag: &str, name: &str| -> String {
+        let key = format!(" {name}=\"");
+        let s = tag.find(&key).unwrap() + key.len();
+        tag[s..s + tag[s..].find('"').unwrap()].to_string()
+    };
+    let (mut points, mut polys, mut per_point) = (0, 0, true);
+    let mut arrays = Vec::new();
+    for tag in head.split('<') {
+        if tag.starts_with("Piece ") {
+            points = attr(tag, "NumberOfPoints").parse().unwrap();
+            polys = attr(tag, "NumberOfPolys").parse().unwrap();
+        } else if tag.starts_with("PointData") || tag.starts_with("Points") {
+            per_point = true;
+        } else if tag.starts_with("CellData") || tag.starts_with("Polys") {
+            per_point = false;
+        } else if tag.starts_with("DataArray ") {
+            let off: usize = attr(tag, "offset").parse().unwrap();
+            let p = at + marker.len() + off;
+            let n = u64::from_le_bytes(bytes[p..p + 8].try_into().unwrap()) as usize;
+            arrays.push((
+                attr(tag, "Name"),
+                per_point,
+                bytes[p + 8..p + 8 + n].to_vec(),
+            ));
+        }
+    }
+    (points, polys, arrays)
+}
+
+/// The arrays of a distributed membrane snapshot (`.pvtp` and its per-rank pieces, each with
+/// the capsules of its rank in ascending order) in the layout of a serial `.vtp`: capsule by
+/// capsule (one template: the same node and face counts), connectivity and offsets renumbered.
+pub fn assemble_pvtp(path: &Path) -> Vec<(String, bool, Vec<u8>)> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let i64s = |b: &[u8]| -> Vec<i64> {
+        b.chunks_exact(8)
+            .map(|c| i64::from_le_bytes(c.try_into().unwrap()))
+            .collect()
+    };
+    // Capsule id → its arrays.
+    let mut by_capsule: BTreeMap<i64, Vec<Vec<u8>>> = BTreeMap::new();
+    let mut names = Vec::new();
+    let (mut npc, mut fpc) = (0, 0);
+    for tag in text.split('<').filter(|t| t.starts_with("Piece ")) {
+        let src = tag
+            .split("Source=\"")
+            .nth(1)
+            .unwrap()
+            .split('"')
+            .next()
+            .unwrap();
+        let (points, polys, arrays) =
+            vtp_blocks_of(&std::fs::read(path.with_file_name(src)).unwrap());
+        names = arrays.iter().map(|(n, p, _)| (n.clone(), *p)).collect();
+        let ids = i64s(&arrays.iter().find(|a| a.0 == "capsule").unwrap().2);
+        let mut caps = ids.clone();
+        caps.dedup();
+        if caps.is_empty() {
+            continue;
+        }
+        (npc, fpc) = (points / caps.len(), polys / caps.len());
+        for (k, &id) in caps.iter().enumerate() {
+            let mut parts = Vec::new();
+            for (name, per_point, b) in &arrays {
+                let (count, per) = if *per_point {
+                    (points, npc)
+                } else {
+                    (polys, fpc)
+                };
+                let bpe = b.len() / count;
+                let mut part = b[bpe * per * k..bpe * per * (k + 1)].to_vec();
+                if name == "connectivity" {
+                    part = i64s(&part)
+                        .iter()
+                        .flat_map(|v| (v - (k * npc) as i64 + id * npc as i64).to_le_bytes())
+                        .collect();
+                } else if name == "offsets" {
+                    part = (0..fpc as i64)
+                        .flat_map(|j| (3 * (id * fpc as i64 + j + 1)).to_le_bytes())
+                        .collect();
+                }
+                parts.push(part);
+            }
+            assert!(
+                by_capsule.insert(id, parts).is_none(),
+                "capsule {id} in two pieces"
+            );
+        }
+    }
+    names
+        .into_iter()
+        .enumerate()
+        .map(|(a, (name, per_point))| {
+            let data = by_capsule.values().flat_map(|p| p[a].clone()).collect();
+            (name, per_point, data)
+        })
+        .collect()
+}
+
 /// Checks a distributed run's files against a serial run's: every file bitwise, except that a
 /// snapshot the distributed run wrote is a `.pvti` with per-rank pieces, whose assembled data
 /// must be bitwise the serial `.vti`'s (and the `.pvd` series names it).
@@ -189,11 +297,41 @@ pub fn assert_same_as_serial(
         pieces_seen > 0,
         "{what}: no distributed snapshot to compare"
     );
-    got.retain(|k, _| !(k.ends_with(".pvti") || k.contains("_r") && k.ends_with(".vti")));
-    if let Some(pvd) = got.get_mut("fluid.pvd") {
-        *pvd = String::from_utf8_lossy(pvd)
-            .replace(".pvti", ".vti")
-            .into_bytes();
+    let mut membranes = (0, 0);
+    for (k, v) in serial
+        .iter()
+        .filter(|(k, _)| k.ends_with(".vtp") && k.starts_with("vtk"))
+    {
+        membranes.0 += 1;
+        if got.get(k) == Some(v) {
+            continue;
+        }
+        membranes.1 += 1;
+        let master = dir.join(k).with_extension("pvtp");
+        assert!(master.exists(), "{what}: no {}", master.display());
+        assert!(
+            vtp_blocks_of(v).2 == assemble_pvtp(&master),
+            "{what}: the pieces of {} differ from the serial membranes",
+            master.display()
+        );
+        want.remove(k);
+    }
+    assert!(
+        membranes.0 == 0 || membranes.1 > 0,
+        "{what}: no distributed membrane snapshot to compare"
+    );
+    got.retain(|k, _| {
+        !(k.ends_with(".pvti")
+            || k.ends_with(".pvtp")
+            || k.contains("_r") && (k.ends_with(".vti") || k.ends_with(".vtp")))
+    });
+    for series in ["fluid.pvd", "membranes.pvd"] {
+        if let Some(pvd) = got.get_mut(series) {
+            *pvd = String::from_utf8_lossy(pvd)
+                .replace(".pvti", ".vti")
+                .replace(".pvtp", ".vtp")
+                .into_bytes();
+        }
     }
     assert_same(&want, &got, what);
 }
