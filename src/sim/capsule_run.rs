@@ -220,8 +220,7 @@ fn write_membrane_vtp(
     let mut te = Vec::new();
     let mut tv = Vec::new();
     let mut cid = Vec::with_capacity(caps.num_nodes());
-    let ids = sys.held();
-    for c in 0..caps.len() {
+    for (c, id) in sys.held().into_iter().enumerate() {
         let off = caps.node_range(c).start as u32;
         for f in caps.faces_of(c) {
             tris.push([f[0] + off, f[1] + off, f[2] + off]);
@@ -234,7 +233,7 @@ fn write_membrane_vtp(
             te.extend(tension_matrix(&ff.elastic_tension));
             tv.extend(tension_matrix(&ff.viscous_tension));
         }
-        cid.extend(std::iter::repeat_n(ids[c] as i64, caps.node_range(c).len()));
+        cid.extend(std::iter::repeat_n(id as i64, caps.node_range(c).len()));
     }
     let force: Vec<f64> = sys.forces.iter().flatten().copied().collect();
     let vel: Vec<f64> = sys.velocities.iter().flatten().copied().collect();

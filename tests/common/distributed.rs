@@ -159,9 +159,12 @@ pub fn assemble_pvti(path: &Path, whole: [usize; 3]) -> Vec<Vec<u8>> {
     out
 }
 
-/// The data arrays of a `.vtp` file's bytes, in file order: (name, per point or per cell, the
-/// appended block), with the piece's numbers of points and polygons.
-pub fn vtp_blocks_of(bytes: &[u8]) -> (usize, usize, Vec<(String, bool, Vec<u8>)>) {
+/// One data array of a `.vtp`: its name, whether it is per point (else per cell), its bytes.
+pub type VtpArray = (String, bool, Vec<u8>);
+
+/// The data arrays of a `.vtp` file's bytes, in file order, with the piece's numbers of points
+/// and polygons.
+pub fn vtp_blocks_of(bytes: &[u8]) -> (usize, usize, Vec<VtpArray>) {
     let marker = b"encoding=\"raw\">\n_";
     let at = bytes
         .windows(marker.len())
@@ -200,7 +203,7 @@ pub fn vtp_blocks_of(bytes: &[u8]) -> (usize, usize, Vec<(String, bool, Vec<u8>)
 /// The arrays of a distributed membrane snapshot (`.pvtp` and its per-rank pieces, each with
 /// the capsules of its rank in ascending order) in the layout of a serial `.vtp`: capsule by
 /// capsule (one template: the same node and face counts), connectivity and offsets renumbered.
-pub fn assemble_pvtp(path: &Path) -> Vec<(String, bool, Vec<u8>)> {
+pub fn assemble_pvtp(path: &Path) -> Vec<VtpArray> {
     let text = std::fs::read_to_string(path).unwrap();
     let i64s = |b: &[u8]| -> Vec<i64> {
         b.chunks_exact(8)
@@ -210,7 +213,6 @@ pub fn assemble_pvtp(path: &Path) -> Vec<(String, bool, Vec<u8>)> {
     // Capsule id → its arrays.
     let mut by_capsule: BTreeMap<i64, Vec<Vec<u8>>> = BTreeMap::new();
     let mut names = Vec::new();
-    let (mut npc, mut fpc) = (0, 0);
     for tag in text.split('<').filter(|t| t.starts_with("Piece ")) {
         let src = tag
             .split("Source=\"")
@@ -228,7 +230,7 @@ pub fn assemble_pvtp(path: &Path) -> Vec<(String, bool, Vec<u8>)> {
         if caps.is_empty() {
             continue;
         }
-        (npc, fpc) = (points / caps.len(), polys / caps.len());
+        let (npc, fpc) = (points / caps.len(), polys / caps.len());
         for (k, &id) in caps.iter().enumerate() {
             let mut parts = Vec::new();
             for (name, per_point, b) in &arrays {
@@ -336,10 +338,16 @@ pub fn assert_same_as_serial(
     assert_same(&want, &got, what);
 }
 
-/// The files of a run without its snapshots (`vtk/`, `fluid.pvd`) and checkpoints: what a run
-/// resumed on other rank counts (whose snapshots mix `.vti` and `.pvti`) must match exactly.
+/// The files of a run without its snapshots (`vtk/`, `fluid.pvd`, `membranes.pvd`) and
+/// checkpoints: what a run resumed on other rank counts (whose snapshots mix `.vti`/`.vtp` and
+/// `.pvti`/`.pvtp`) must match exactly.
 pub fn without_snapshots(mut f: BTreeMap<String, Vec<u8>>) -> BTreeMap<String, Vec<u8>> {
-    f.retain(|k, _| !(k.starts_with("vtk") || k == "fluid.pvd" || k.starts_with("checkpoints")));
+    f.retain(|k, _| {
+        !(k.starts_with("vtk")
+            || k == "fluid.pvd"
+            || k == "membranes.pvd"
+            || k.starts_with("checkpoints"))
+    });
     f
 }
 
