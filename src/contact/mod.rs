@@ -84,10 +84,52 @@ fn diff(a: &[f64; 3], b: &[f64; 3], bx: &ContactBox) -> [f64; 3] {
     d
 }
 
+/// Where the members of a periodic axis k leave a gap wider than 2·`reach` (in 64 bins of the
+/// wrapped coordinate at most, each at least `reach` long): the (origin, length) of the
+/// occupied span beyond the widest gap, or `None` when there is no such gap (the members of
+/// one rank of a distributed run fill a band of the box; a serial run's fill all of it). No
+/// pair closer than `reach` crosses such a gap, so the cells need not wrap there.
+fn open_gap(
+    pos: &[[f64; 3]],
+    members: &[usize],
+    length: f64,
+    k: usize,
+    reach: f64,
+) -> Option<(f64, f64)> {
+    let bins = ((length / reach).floor() as usize).clamp(1, 64);
+    let w = length / bins as f64;
+    let mut used = vec![false; bins];
+    for &i in members {
+        let b = (pos[i][k].rem_euclid(length) / w).floor() as usize;
+        used[b.min(bins - 1)] = true;
+    }
+    // The longest circular run of empty bins.
+    let first = used.iter().position(|&u| u)?;
+    let (mut best, mut best_end, mut run) = (0, 0, 0);
+    for s in 1..=bins {
+        let b = (first + s) % bins;
+        if used[b] {
+            if run > best {
+                (best, best_end) = (run, b);
+            }
+            run = 0;
+        } else {
+            run += 1;
+        }
+    }
+    if (best as f64) * w <= 2.0 * reach {
+        return None;
+    }
+    Some((best_end as f64 * w, length - best as f64 * w))
+}
+
 /// A cell list over some of the nodes: their indices sorted by cell (counting sort, stable, so
 /// the order within a cell is the node order), each entry with its cell.
 struct CellList {
     n: [usize; 3],
+    /// Whether the cells wrap around each axis (a periodic axis whose members leave a gap
+    /// wider than the reach is cut open there, so that its cells cover the members only).
+    wrap: [bool; 3],
     start: Vec<usize>,
     /// Node indices in cell order.
     nodes: Vec<usize>,
@@ -101,6 +143,7 @@ impl CellList {
         if members.is_empty() {
             return Self {
                 n: [1; 3],
+                wrap: [false; 3],
                 start: vec![0, 0],
                 nodes: Vec::new(),
                 cell_of: Vec::new(),
@@ -109,9 +152,16 @@ impl CellList {
         let mut n = [1usize; 3];
         let mut len = [0.0; 3];
         let mut origin = [0.0; 3];
+        let mut wrap = bx.periodic;
         for k in 0..3 {
             (origin[k], len[k]) = if bx.periodic[k] {
-                (0.0, bx.length[k])
+                match open_gap(pos, members, bx.length[k], k, range) {
+                    Some(span) => {
+                        wrap[k] = false;
+                        span
+                    }
+                    None => (0.0, bx.length[k]),
+                }
             } else {
                 let lo = members
                     .iter()
@@ -137,8 +187,13 @@ impl CellList {
         let cell = |p: &[f64; 3]| -> usize {
             let mut c = [0usize; 3];
             for k in 0..3 {
-                let mut t = ((p[k] - origin[k]) / size[k]).floor() as i64;
-                if bx.periodic[k] {
+                let u = if bx.periodic[k] && !wrap[k] {
+                    (p[k] - origin[k]).rem_euclid(bx.length[k])
+                } else {
+                    p[k] - origin[k]
+                };
+                let mut t = (u / size[k]).floor() as i64;
+                if wrap[k] {
                     t = t.rem_euclid(n[k] as i64);
                 }
                 c[k] = t.clamp(0, n[k] as i64 - 1) as usize;
@@ -164,6 +219,7 @@ impl CellList {
         }
         Self {
             n,
+            wrap,
             start,
             nodes,
             cell_of,
@@ -171,7 +227,7 @@ impl CellList {
     }
 
     /// The distinct cells around cell `c` (itself included), in a fixed order.
-    fn neighbours(&self, c: usize, bx: &ContactBox, out: &mut Vec<usize>) {
+    fn neighbours(&self, c: usize, out: &mut Vec<usize>) {
         out.clear();
         let n = self.n;
         let cc = [c % n[0], (c / n[0]) % n[1], c / (n[0] * n[1])];
@@ -182,7 +238,7 @@ impl CellList {
                     let mut ok = true;
                     for (k, dk) in [dx, dy, dz].into_iter().enumerate() {
                         let v = cc[k] as i64 + dk;
-                        if bx.periodic[k] {
+                        if self.wrap[k] {
                             t[k] = v.rem_euclid(n[k] as i64) as usize;
                         } else if v < 0 || v >= n[k] as i64 {
                             ok = false;
@@ -349,7 +405,7 @@ pub fn contact_forces_counted(
                 let xi = &pos[i];
                 let c = cells.cell_of[e];
                 if c != *last {
-                    cells.neighbours(c, bx, nb);
+                    cells.neighbours(c, nb);
                     *last = c;
                 }
                 partners.clear();
@@ -427,7 +483,7 @@ pub fn min_distance(pos: &[[f64; 3]], owner: &[u32], bx: &ContactBox, cutoff: f6
                 let i = cells.nodes[e];
                 let c = cells.cell_of[e];
                 if c != *last {
-                    cells.neighbours(c, bx, nb);
+                    cells.neighbours(c, nb);
                     *last = c;
                 }
                 let mut best = cut2;
@@ -560,6 +616,48 @@ mod tests {
         let b = contact_forces_counted(&pos, &owner, &bx, &p, &mut f, |i| !band(i));
         assert_eq!(a.combine(b).finish(), whole);
         assert_eq!(a, share);
+    }
+
+    /// Nodes in a band across the periodic boundary y = 0 (as a rank of a distributed run
+    /// holds them): the cells are cut open at the empty part of y and must still find every
+    /// pair, those across y = 0 included.
+    #[test]
+    fn a_band_across_the_periodic_boundary_finds_the_brute_force_pairs() {
+        let p = ContactParams {
+            range: 1.0,
+            strength: 0.01,
+        };
+        let bx = ContactBox {
+            length: [6.0, 16.0, 5.0],
+            periodic: [true, true, false],
+            walls: Some((-0.5, 4.5)),
+        };
+        let (mut pos, owner) = random_nodes(500, &bx, 4, 11);
+        let mut r = Rng(3);
+        for q in pos.iter_mut() {
+            // y in [−2, 3), a third of them one box length up (unwrapped coordinates).
+            q[1] = -2.0 + 5.0 * r.next() + if r.next() < 0.3 { 16.0 } else { 0.0 };
+        }
+        let members: Vec<usize> = (0..pos.len()).collect();
+        assert_eq!(
+            open_gap(&pos, &members, 16.0, 1, 1.0).map(|(o, l)| (o, l <= 6.0)),
+            Some((14.0, true))
+        );
+        let mut f = vec![[0.0; 3]; pos.len()];
+        let s = contact_forces(&pos, &owner, &bx, &p, &mut f);
+        let b = brute(&pos, &owner, &bx, &p);
+        assert!(s.pairs > 50, "too few pairs to test ({})", s.pairs);
+        let mut across = 0;
+        for (i, (a, e)) in f.iter().zip(&b).enumerate() {
+            for k in 0..3 {
+                assert!(
+                    (a[k] - e[k]).abs() <= 1e-12 * e[k].abs().max(1.0),
+                    "node {i}"
+                );
+            }
+            across += (pos[i][1].rem_euclid(16.0) > 15.0 && a[1] != 0.0) as usize;
+        }
+        assert!(across > 3, "too few pairs across y = 0 ({across})");
     }
 
     #[test]

@@ -41,6 +41,8 @@ use std::time::Instant;
 pub struct Ownership {
     pub(crate) comm: Arc<dyn Comm>,
     slabs: YSlabs,
+    /// The rank of every lattice row y.
+    row_rank: Vec<usize>,
     /// Global index of each capsule held, ascending.
     pub(crate) ids: Vec<usize>,
     /// Global index of the first node of every capsule (all of them), then the node count.
@@ -78,6 +80,7 @@ impl Ownership {
         }
         Some(Self {
             comm,
+            row_rank: (0..ny).map(|y| slabs.owner(y)).collect(),
             slabs,
             ids: (0..node_counts.len()).collect(),
             node_base,
@@ -357,7 +360,7 @@ pub fn step_owned(sys: &mut Coupled) {
             let first = k.stencil(x[i][1]).first;
             to.clear();
             for y in first - margin..first + width + margin {
-                let q = o.slabs.owner(y.rem_euclid(ny as i64) as usize);
+                let q = o.row_rank[y.rem_euclid(ny as i64) as usize];
                 if !to.contains(&q) {
                     to.push(q);
                 }
@@ -385,12 +388,14 @@ pub fn step_owned(sys: &mut Coupled) {
     let got = o.comm.all_to_all(&sends);
     let exchange_out = te.elapsed().as_secs_f64();
     // 3. The ghosts in global node order, with their capsules numbered densely in that order.
-    let mut list: Vec<(usize, &[f64])> = got
+    // Each sender's nodes come in ascending order: the stable sort merges these runs.
+    let mut keyed: Vec<(u64, usize, &[f64])> = got
         .iter()
         .enumerate()
-        .flat_map(|(from, b)| b.chunks_exact(GHOST).map(move |g| (from, g)))
+        .flat_map(|(from, b)| b.chunks_exact(GHOST).map(move |g| (g[0] as u64, from, g)))
         .collect();
-    list.sort_by_key(|(_, g)| g[0] as usize);
+    keyed.sort_by_key(|e| e.0);
+    let list: Vec<(usize, &[f64])> = keyed.into_iter().map(|(_, f, g)| (f, g)).collect();
     let n = list.len();
     let pos: Vec<[f64; 3]> = list.iter().map(|(_, g)| [g[2], g[3], g[4]]).collect();
     let mut cap = Vec::with_capacity(n);
