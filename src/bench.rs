@@ -165,6 +165,8 @@ pub struct CoupledBench {
     pub exchange_ms: f64,
     pub owned_nodes: usize,
     pub ghost_nodes: Option<f64>,
+    /// Capsules rank 0 sent or received by migration over the warm-up and timed steps.
+    pub migrated: Option<u64>,
 }
 
 /// Times `steps` coupled steps of the configuration, then `steps` bare fluid steps (no force
@@ -188,6 +190,7 @@ pub fn bench_coupled(
     let coupled = t.elapsed().as_secs_f64() / steps as f64;
     let times = sys.times;
     let ghosts = sys.ghost_nodes_per_step();
+    let migrated = sys.migrated();
     let owned_nodes = sys.capsules.num_nodes();
     sys.replicate();
     // On several ranks (mpirun) both are distributed: rank 0's times are reported.
@@ -224,6 +227,7 @@ pub fn bench_coupled(
         exchange_ms: per(times.exchange),
         owned_nodes,
         ghost_nodes: ghosts,
+        migrated,
     })
 }
 

@@ -352,8 +352,8 @@ pub fn main() -> Result<()> {
                     r.membrane_forces_ms, r.contact_ms, r.spread_ms, r.fluid_in_coupled_ms, r.interpolate_ms,
                     match r.ghost_nodes {
                         Some(g) => format!(
-                            ", exchanges {:.2} ms\nrank 0: {} owned nodes, {:.0} ghost nodes received per step",
-                            r.exchange_ms, r.owned_nodes, g
+                            ", exchanges {:.2} ms\nrank 0: {} owned nodes, {:.0} ghost nodes received per step, {} capsules migrated in {} steps",
+                            r.exchange_ms, r.owned_nodes, g, r.migrated.unwrap_or(0), r.steps + 3
                         ),
                         None => String::new(),
                     }

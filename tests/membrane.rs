@@ -1015,3 +1015,73 @@ fn membrane_face_fields_on_stretched_patch() {
         assert!(f.viscous_tension.iter().all(|v| *v == 0.0));
     }
 }
+
+/// Capsules moved between containers as parts (what migration between ranks does): dropping
+/// one from the middle with `retain` and appending parts keeps every other capsule's data, and
+/// the next force pass of each capsule is bitwise what it is in the original container.
+#[test]
+fn capsules_moved_as_parts_keep_their_state_and_forces() {
+    let p = MembraneParams {
+        mu_m: 0.5,
+        e_m: Some(0.05),
+        ..MembraneParams::skalak(1e-2, 1e-2)
+    };
+    let mut caps = Capsules::new(p).unwrap();
+    // Two templates of different sizes, so that offsets differ between capsules.
+    let small = caps
+        .add_template(Mesh::icosphere(2, 3.0, [0.0; 3]).unwrap())
+        .unwrap();
+    let big = caps
+        .add_template(Mesh::icosphere(3, 4.0, [0.0; 3]).unwrap())
+        .unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    for (k, t) in [small, big, small, big].into_iter().enumerate() {
+        let x: Vec<V3> = caps
+            .template(t)
+            .mesh
+            .vertices
+            .iter()
+            .map(|v| {
+                let j = [0, 1, 2].map(|_| 0.05 * (rng.random::<f64>() - 0.5));
+                add3(add3(*v, [10.0 * k as f64, 0.0, 0.0]), j)
+            })
+            .collect();
+        caps.add_capsule_with_positions(t, x).unwrap();
+    }
+    // Some viscous history, then move the nodes so the next pass has work to do.
+    for _ in 0..3 {
+        caps.compute_forces(1.0);
+        for x in caps.positions_mut() {
+            x[0] *= 1.001;
+        }
+    }
+    let parts: Vec<_> = (0..4).map(|c| caps.part(c)).collect();
+    let mut moved = caps.clone();
+    moved.retain(&[true, false, true, false]);
+    assert_eq!(moved.len(), 2);
+    assert_eq!(
+        (moved.part(0), moved.part(1)),
+        (parts[0].clone(), parts[2].clone())
+    );
+    moved.push_part(parts[3].clone()).unwrap();
+    moved.push_part(parts[1].clone()).unwrap();
+    let rebuilt = caps
+        .with_parts(vec![
+            parts[0].clone(),
+            parts[2].clone(),
+            parts[3].clone(),
+            parts[1].clone(),
+        ])
+        .unwrap();
+    caps.compute_forces(1.0);
+    for mut c in [moved, rebuilt] {
+        c.compute_forces(1.0);
+        for (k, orig) in [0, 2, 3, 1].into_iter().enumerate() {
+            assert_eq!(c.part(k), caps.part(orig), "capsule {orig} at {k}");
+        }
+    }
+    // A part of the wrong size is refused.
+    let mut bad = parts[1].clone();
+    bad.template = small;
+    assert!(caps.clone().push_part(bad).is_err());
+}

@@ -63,14 +63,21 @@ impl KernelKind {
         }
     }
 
-    /// The 1D stencil of a point at coordinate x.
+    /// The first lattice index and the width of the stencil of a point at coordinate x
+    /// (those of [`KernelKind::stencil`], without the weights).
     #[inline]
-    pub fn stencil(self, x: f64) -> Stencil1 {
-        let (first, width) = match self {
+    pub fn span(self, x: f64) -> (i64, usize) {
+        match self {
             KernelKind::TwoPoint => (x.floor() as i64, 2),
             KernelKind::Peskin3 => (x.round() as i64 - 1, 3),
             KernelKind::Peskin4 => (x.floor() as i64 - 1, 4),
-        };
+        }
+    }
+
+    /// The 1D stencil of a point at coordinate x.
+    #[inline]
+    pub fn stencil(self, x: f64) -> Stencil1 {
+        let (first, width) = self.span(x);
         let mut weights = [0.0; MAX_WIDTH];
         for (k, w) in weights.iter_mut().enumerate().take(width) {
             *w = self.phi(x - (first + k as i64) as f64);

@@ -641,6 +641,13 @@ pub fn capsule_face_fields(
         .collect()
 }
 
+/// Keeps the entries i of `v` with `keep[i]`, in order.
+pub fn retain_by<T>(v: &mut Vec<T>, keep: &[bool]) {
+    assert_eq!(v.len(), keep.len());
+    let mut k = keep.iter();
+    v.retain(|_| *k.next().unwrap());
+}
+
 /// Splits `s` into consecutive pieces at `offsets` (offsets[0] = 0, last = s.len()).
 fn split_by<'a, T>(mut s: &'a mut [T], offsets: &[usize]) -> Vec<&'a mut [T]> {
     let mut out = Vec::with_capacity(offsets.len().saturating_sub(1));
@@ -938,35 +945,82 @@ impl Capsules {
             ..Capsules::new(self.params)?
         };
         for p in parts {
-            let tpl = out
-                .templates
-                .get(p.template)
-                .ok_or(MembraneError::NoTemplate(p.template))?;
-            let (nodes, faces) = (tpl.mesh.vertices.len(), tpl.mesh.faces.len());
-            if [p.positions.len(), p.elastic.len(), p.viscous.len()] != [nodes; 3] {
-                return Err(MembraneError::NodeCount {
-                    got: p.positions.len(),
-                    expected: nodes,
-                });
-            }
-            if p.states.len() != faces {
-                return Err(MembraneError::NodeCount {
-                    got: p.states.len(),
-                    expected: faces,
-                });
-            }
-            out.states.extend(to_lanes(&p.states));
-            out.block_offsets.push(out.states.len());
-            out.positions.extend_from_slice(&p.positions);
-            out.elastic.extend_from_slice(&p.elastic);
-            out.viscous.extend_from_slice(&p.viscous);
-            out.node_offsets.push(out.positions.len());
-            out.face_offsets
-                .push(out.face_offsets.last().unwrap() + faces);
-            out.template_of.push(p.template);
-            out.stats.push(p.stats);
+            out.push_part(p)?;
         }
         Ok(out)
+    }
+
+    /// Appends a capsule given as a part (of a container with the same templates).
+    pub fn push_part(&mut self, p: CapsulePart) -> Result<(), MembraneError> {
+        let tpl = self
+            .templates
+            .get(p.template)
+            .ok_or(MembraneError::NoTemplate(p.template))?;
+        let (nodes, faces) = (tpl.mesh.vertices.len(), tpl.mesh.faces.len());
+        if [p.positions.len(), p.elastic.len(), p.viscous.len()] != [nodes; 3] {
+            return Err(MembraneError::NodeCount {
+                got: p.positions.len(),
+                expected: nodes,
+            });
+        }
+        if p.states.len() != faces {
+            return Err(MembraneError::NodeCount {
+                got: p.states.len(),
+                expected: faces,
+            });
+        }
+        self.states.extend(to_lanes(&p.states));
+        self.block_offsets.push(self.states.len());
+        self.positions.extend_from_slice(&p.positions);
+        self.elastic.extend_from_slice(&p.elastic);
+        self.viscous.extend_from_slice(&p.viscous);
+        self.node_offsets.push(self.positions.len());
+        self.face_offsets
+            .push(self.face_offsets.last().unwrap() + faces);
+        self.template_of.push(p.template);
+        self.stats.push(p.stats);
+        Ok(())
+    }
+
+    /// Keeps the capsules c with `keep[c]`, in order (the others' data is dropped in place,
+    /// without copying the kept ones out).
+    pub fn retain(&mut self, keep: &[bool]) {
+        assert_eq!(keep.len(), self.len());
+        let node_keep: Vec<bool> = (0..self.len())
+            .flat_map(|c| std::iter::repeat_n(keep[c], self.node_range(c).len()))
+            .collect();
+        let block_keep: Vec<bool> = (0..self.len())
+            .flat_map(|c| {
+                std::iter::repeat_n(keep[c], self.block_offsets[c + 1] - self.block_offsets[c])
+            })
+            .collect();
+        retain_by(&mut self.positions, &node_keep);
+        retain_by(&mut self.elastic, &node_keep);
+        retain_by(&mut self.viscous, &node_keep);
+        retain_by(&mut self.states, &block_keep);
+        let counts: Vec<[usize; 3]> = (0..self.len())
+            .filter(|&c| keep[c])
+            .map(|c| {
+                [
+                    self.node_range(c).len(),
+                    self.face_range(c).len(),
+                    self.block_offsets[c + 1] - self.block_offsets[c],
+                ]
+            })
+            .collect();
+        retain_by(&mut self.template_of, keep);
+        retain_by(&mut self.stats, keep);
+        self.node_offsets.truncate(1);
+        self.face_offsets.truncate(1);
+        self.block_offsets.truncate(1);
+        for [n, f, b] in counts {
+            self.node_offsets
+                .push(self.node_offsets.last().unwrap() + n);
+            self.face_offsets
+                .push(self.face_offsets.last().unwrap() + f);
+            self.block_offsets
+                .push(self.block_offsets.last().unwrap() + b);
+        }
     }
 
     /// Forgets the viscous history: S_M = 0 and C_prev = the current C for every face.

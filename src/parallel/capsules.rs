@@ -30,6 +30,7 @@
 //! ranks replicate before the checks, so they all report the same error at the same step.
 
 use crate::contact::{contact_forces_counted, PartialContactStats};
+use crate::membrane::capsules::retain_by;
 use crate::membrane::{CapsulePart, CapsuleStats, MaxwellState, Sym2};
 use crate::parallel::{Comm, YSlabs};
 use crate::sim::coupled::Coupled;
@@ -43,7 +44,8 @@ pub struct Ownership {
     slabs: YSlabs,
     /// The rank of every lattice row y.
     row_rank: Vec<usize>,
-    /// Global index of each capsule held, ascending.
+    /// Global index of each capsule held, in the order of the container (ascending after
+    /// [`replicate`] and [`own`]; migrants are appended).
     pub(crate) ids: Vec<usize>,
     /// Global index of the first node of every capsule (all of them), then the node count.
     node_base: Vec<usize>,
@@ -57,6 +59,8 @@ pub struct Ownership {
     /// steps.
     pub ghost_nodes: u64,
     pub steps: u64,
+    /// Capsules sent or received by migration so far.
+    pub migrated: u64,
 }
 
 impl Ownership {
@@ -89,6 +93,7 @@ impl Ownership {
             agreed: false,
             ghost_nodes: 0,
             steps: 0,
+            migrated: 0,
         })
     }
 
@@ -303,34 +308,64 @@ pub fn own(sys: &mut Coupled) {
     sys.ranks.as_mut().expect("distributed").replicated = false;
 }
 
-/// Sends every capsule whose centroid left this rank's slab to its new owner (collective).
+/// Sends every capsule whose centroid left this rank's slab to its new owner (collective). The
+/// others stay where they are in the container (the order of the held capsules does not enter
+/// any result: ghost lists are sorted by global node index, gathers by capsule), arrivals are
+/// appended.
 fn migrate(sys: &mut Coupled) {
     let o = sys.ranks.as_ref().expect("distributed");
     let (me, ny, size) = (o.comm.rank(), sys.grid.size[1], o.comm.size());
     let mut sends = vec![Vec::new(); size];
-    let mut stay = Vec::new();
-    for c in 0..sys.capsules.len() {
+    let mut keep = vec![true; sys.capsules.len()];
+    for (c, k) in keep.iter_mut().enumerate() {
         let to = o.owner_of(&sys.capsules.positions()[sys.capsules.node_range(c)], ny);
-        if to == me {
-            stay.push(c);
-        } else {
+        if to != me {
             record(sys, c).encode(&mut sends[to]);
+            *k = false;
         }
     }
     let arrived = o.comm.all_to_all(&sends);
-    if stay.len() == sys.capsules.len() && arrived.iter().all(|b| b.is_empty()) {
-        return;
+    let mut migrated = keep.iter().filter(|&&k| !k).count();
+    if migrated > 0 {
+        let node_keep: Vec<bool> = (0..keep.len())
+            .flat_map(|c| std::iter::repeat_n(keep[c], sys.capsules.node_range(c).len()))
+            .collect();
+        sys.capsules.retain(&keep);
+        for v in [
+            &mut sys.forces,
+            &mut sys.velocities,
+            &mut sys.contact_forces,
+        ] {
+            retain_by(v, &node_keep);
+        }
+        retain_by(&mut sys.node_force, &keep);
+        retain_by(&mut sys.ranks.as_mut().expect("distributed").ids, &keep);
     }
-    let mut held: Vec<Record> = stay.into_iter().map(|c| record(sys, c)).collect();
-    held.extend(arrived.iter().flat_map(|b| Record::decode_all(b)));
-    held.sort_by_key(|r| r.id);
-    hold(sys, held);
+    for r in arrived.iter().flat_map(|b| Record::decode_all(b)) {
+        sys.capsules
+            .push_part(r.part)
+            .expect("capsule records are complete");
+        sys.forces.extend(r.forces);
+        sys.velocities.extend(r.velocities);
+        sys.contact_forces.extend(r.contact);
+        sys.node_force.push(r.node_force);
+        sys.ranks.as_mut().expect("distributed").ids.push(r.id);
+        migrated += 1;
+    }
+    if migrated > 0 {
+        sys.owner.clear();
+        for c in 0..sys.capsules.len() {
+            let n = sys.capsules.node_range(c).len();
+            sys.owner.extend(std::iter::repeat_n(c as u32, n));
+        }
+    }
+    sys.ranks.as_mut().expect("distributed").migrated += migrated as u64;
 }
 
 /// Values sent per ghost node: global node, capsule, position, membrane force (elastic +
-/// viscous), external force.
-const GHOST: usize = 11;
-/// Values sent back per node: global node, velocity, contact force.
+/// viscous), external force, the node's index on its owner.
+const GHOST: usize = 12;
+/// Values sent back per node: its index on the owner, velocity, contact force.
 const BACK: usize = 7;
 
 /// One coupled step with capsules owned by ranks (module docs). The nodes were checked.
@@ -342,14 +377,17 @@ pub fn step_owned(sys: &mut Coupled) {
     let o = sys.ranks.as_ref().expect("distributed");
     let (size, ny) = (o.comm.size(), sys.grid.size[1]);
     let k = sys.kernel;
-    let width = k.stencil(0.25).width as i64;
+    let width = k.span(0.25).1 as i64;
     let margin = sys.contact.range.ceil() as i64 + 1;
     // 2. Ghost nodes to every rank whose slab their zone meets.
-    let mut sends = vec![Vec::new(); size];
+    let mut sends: Vec<Vec<f64>> = (0..size)
+        .map(|_| Vec::with_capacity(GHOST * sys.capsules.num_nodes() / size.min(2)))
+        .collect();
     let mut to = Vec::with_capacity(4);
     for c in 0..sys.capsules.len() {
         let id = o.ids[c];
         let r = sys.capsules.node_range(c);
+        let local = r.start;
         let g = sys.node_force[c];
         let x = &sys.capsules.positions()[r.clone()];
         let (e, v) = (
@@ -357,7 +395,7 @@ pub fn step_owned(sys: &mut Coupled) {
             &sys.capsules.viscous_forces()[r],
         );
         for i in 0..x.len() {
-            let first = k.stencil(x[i][1]).first;
+            let first = k.span(x[i][1]).0;
             to.clear();
             for y in first - margin..first + width + margin {
                 let q = o.row_rank[y.rem_euclid(ny as i64) as usize];
@@ -378,6 +416,7 @@ pub fn step_owned(sys: &mut Coupled) {
                 g[0],
                 g[1],
                 g[2],
+                (local + i) as f64,
             ];
             for &q in &to {
                 sends[q].extend_from_slice(&rec);
@@ -409,7 +448,7 @@ pub fn step_owned(sys: &mut Coupled) {
     let rows = sys.fluid.own_rows();
     let home: Vec<bool> = pos
         .iter()
-        .map(|p| rows.contains(&(k.stencil(p[1]).first.rem_euclid(ny as i64) as usize)))
+        .map(|p| rows.contains(&(k.span(p[1]).0.rem_euclid(ny as i64) as usize)))
         .collect();
     let mut contact = vec![[0.0; 3]; n];
     let share = contact_forces_counted(
@@ -440,7 +479,7 @@ pub fn step_owned(sys: &mut Coupled) {
     for &i in &mine {
         let (from, g) = list[i];
         backs[from].extend_from_slice(&[
-            g[0],
+            g[11],
             vel[i][0],
             vel[i][1],
             vel[i][2],
@@ -455,13 +494,7 @@ pub fn step_owned(sys: &mut Coupled) {
     let exchange_back = te.elapsed().as_secs_f64();
     let mut filled = 0;
     for b in back.iter().flat_map(|b| b.chunks_exact(BACK)) {
-        let gi = b[0] as usize;
-        let id = o.node_base.partition_point(|&s| s <= gi) - 1;
-        let c = o
-            .ids
-            .binary_search(&id)
-            .expect("a node of an owned capsule");
-        let l = sys.capsules.node_range(c).start + gi - o.node_base[id];
+        let l = b[0] as usize;
         sys.velocities[l] = [b[1], b[2], b[3]];
         sys.contact_forces[l] = [b[4], b[5], b[6]];
         filled += 1;

@@ -249,9 +249,9 @@ impl Coupled {
         }
     }
 
-    /// Global indices of the capsules this rank holds (ascending): all of them in a serial run
-    /// and after [`Coupled::replicate`], else the owned ones. `self.capsules` holds them in
-    /// this order.
+    /// Global indices of the capsules this rank holds, in the order `self.capsules` holds them:
+    /// all of them (ascending) in a serial run and after [`Coupled::replicate`], else the owned
+    /// ones.
     pub fn held(&self) -> Vec<usize> {
         match &self.ranks {
             Some(o) => o.ids.clone(),
@@ -265,6 +265,11 @@ impl Coupled {
         self.ranks
             .as_ref()
             .map(|o| o.ghost_nodes as f64 / o.steps.max(1) as f64)
+    }
+
+    /// Distributed runs: capsules this rank sent or received by migration so far.
+    pub fn migrated(&self) -> Option<u64> {
+        self.ranks.as_ref().map(|o| o.migrated)
     }
 
     /// Owner capsule of every node.
