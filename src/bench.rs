@@ -167,6 +167,9 @@ pub struct CoupledBench {
     pub ghost_nodes: Option<f64>,
     /// Capsules rank 0 sent or received by migration over the warm-up and timed steps.
     pub migrated: Option<u64>,
+    /// Each rank's membrane, contact, spread, fluid, interpolate+move and exchange ms/step and
+    /// ghost nodes received per step.
+    pub per_rank: Vec<Vec<f64>>,
 }
 
 /// Times `steps` coupled steps of the configuration, then `steps` bare fluid steps (no force
@@ -189,6 +192,21 @@ pub fn bench_coupled(
     }
     let coupled = t.elapsed().as_secs_f64() / steps as f64;
     let times = sys.times;
+    // Every rank's phases (ms/step), for the load balance of a distributed run.
+    let per = |x: f64| x / steps as f64 * 1e3;
+    let mine = [
+        per(times.membrane_forces),
+        per(times.contact),
+        per(times.spread),
+        per(times.fluid),
+        per(times.interpolate),
+        per(times.exchange),
+        sys.ghost_nodes_per_step().unwrap_or(0.0),
+    ];
+    let per_rank = match crate::parallel::world() {
+        Some(c) => c.all_gather(&mine),
+        None => vec![mine.to_vec()],
+    };
     let ghosts = sys.ghost_nodes_per_step();
     let migrated = sys.migrated();
     let owned_nodes = sys.capsules.num_nodes();
@@ -204,7 +222,6 @@ pub fn bench_coupled(
     }
     let bare = t.elapsed().as_secs_f64() / steps as f64;
     let cells = fluid.cells() as f64;
-    let per = |x: f64| x / steps as f64 * 1e3;
     Ok(CoupledBench {
         config: name.to_string(),
         size: fluid.size(),
@@ -228,6 +245,7 @@ pub fn bench_coupled(
         owned_nodes,
         ghost_nodes: ghosts,
         migrated,
+        per_rank,
     })
 }
 

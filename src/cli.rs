@@ -358,6 +358,15 @@ pub fn main() -> Result<()> {
                         None => String::new(),
                     }
                 );
+                if r.ranks > 1 {
+                    for (k, v) in r.per_rank.iter().enumerate() {
+                        println!(
+                            "rank {k}: membrane {:.2}, contact {:.2}, spread {:.2}, fluid {:.2}, interpolate+move {:.2}, \
+                             exchanges {:.2} ms; {:.0} ghost nodes",
+                            v[0], v[1], v[2], v[3], v[4], v[5], v[6]
+                        );
+                    }
+                }
             }
         }
         Command::Bench {

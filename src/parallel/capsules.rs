@@ -324,7 +324,7 @@ fn migrate(sys: &mut Coupled) {
             *k = false;
         }
     }
-    let arrived = o.comm.all_to_all(&sends);
+    let arrived = o.comm.all_to_all(sends);
     let mut migrated = keep.iter().filter(|&&k| !k).count();
     if migrated > 0 {
         let node_keep: Vec<bool> = (0..keep.len())
@@ -423,9 +423,7 @@ pub fn step_owned(sys: &mut Coupled) {
             }
         }
     }
-    let te = Instant::now();
-    let got = o.comm.all_to_all(&sends);
-    let exchange_out = te.elapsed().as_secs_f64();
+    let got = o.comm.all_to_all(sends);
     // 3. The ghosts in global node order, with their capsules numbered densely in that order.
     // Each sender's nodes come in ascending order: the stable sort merges these runs.
     let mut keyed: Vec<(u64, usize, &[f64])> = got
@@ -445,6 +443,8 @@ pub fn step_owned(sys: &mut Coupled) {
         }
         cap.push(dense);
     }
+    // Packing, sending and merging the ghosts count as exchange time.
+    let exchange_out = tc.elapsed().as_secs_f64();
     let rows = sys.fluid.own_rows();
     let home: Vec<bool> = pos
         .iter()
@@ -475,6 +475,7 @@ pub fn step_owned(sys: &mut Coupled) {
     let mut vel = vec![[0.0; 3]; n];
     let mine = sys.fluid.interpolate_own(&sys.grid, k, &pos, &mut vel);
     // 5. Velocities and contact forces back to the owners.
+    let tb = Instant::now();
     let mut backs = vec![Vec::new(); size];
     for &i in &mine {
         let (from, g) = list[i];
@@ -489,9 +490,7 @@ pub fn step_owned(sys: &mut Coupled) {
         ]);
     }
     let o = sys.ranks.as_ref().expect("distributed");
-    let te = Instant::now();
-    let back = o.comm.all_to_all(&backs);
-    let exchange_back = te.elapsed().as_secs_f64();
+    let back = o.comm.all_to_all(backs);
     let mut filled = 0;
     for b in back.iter().flat_map(|b| b.chunks_exact(BACK)) {
         let l = b[0] as usize;
@@ -504,6 +503,8 @@ pub fn step_owned(sys: &mut Coupled) {
         sys.capsules.num_nodes(),
         "every owned node interpolated by exactly one rank"
     );
+    // Packing, sending and placing the velocities count as exchange time.
+    let exchange_back = tb.elapsed().as_secs_f64();
     for ((((f, e), v), kf), c) in sys
         .forces
         .iter_mut()

@@ -23,8 +23,9 @@ pub trait Comm: Send + Sync {
     /// Every rank's `local`, in rank order, on every rank.
     fn all_gather(&self, local: &[f64]) -> Vec<Vec<f64>>;
     /// Personalised exchange: `sends[q]` goes to rank q (`sends` has one entry per rank);
-    /// returns what every rank sent to this one, in rank order.
-    fn all_to_all(&self, sends: &[Vec<f64>]) -> Vec<Vec<f64>>;
+    /// returns what every rank sent to this one, in rank order. What a rank sends itself is
+    /// moved, not copied through the transport.
+    fn all_to_all(&self, sends: Vec<Vec<f64>>) -> Vec<Vec<f64>>;
     /// Every rank's `local`, in rank order, on rank 0; `None` on the others.
     fn gather_bytes(&self, local: &[u8]) -> Option<Vec<Vec<u8>>>;
     /// The largest of every rank's `v`.
@@ -161,11 +162,12 @@ impl Comm for ThreadComm {
         self.hub.barrier.wait();
         out
     }
-    fn all_to_all(&self, sends: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    fn all_to_all(&self, mut sends: Vec<Vec<f64>>) -> Vec<Vec<f64>> {
         assert_eq!(sends.len(), self.hub.size, "one buffer per rank");
-        self.hub.posts.lock().unwrap()[self.rank] = sends.to_vec();
+        let own = std::mem::take(&mut sends[self.rank]);
+        self.hub.posts.lock().unwrap()[self.rank] = sends;
         self.hub.barrier.wait();
-        let out = self
+        let mut out: Vec<Vec<f64>> = self
             .hub
             .posts
             .lock()
@@ -174,6 +176,7 @@ impl Comm for ThreadComm {
             .map(|from| from[self.rank].clone())
             .collect();
         self.hub.barrier.wait();
+        out[self.rank] = own;
         out
     }
     fn gather_bytes(&self, local: &[u8]) -> Option<Vec<Vec<u8>>> {
@@ -226,7 +229,7 @@ mod tests {
                 // Rank r sends to q the values [r, q] repeated r + 1 times.
                 let sends: Vec<Vec<f64>> =
                     (0..size).map(|q| [r, q as f64].repeat(rank + 1)).collect();
-                let got = c.all_to_all(&sends);
+                let got = c.all_to_all(sends);
                 for (q, v) in got.iter().enumerate() {
                     assert_eq!(v, &[q as f64, r].repeat(q + 1));
                 }

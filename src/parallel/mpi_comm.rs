@@ -114,9 +114,11 @@ impl Comm for MpiComm {
         }
         split(&buf, &counts)
     }
-    fn all_to_all(&self, sends: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    fn all_to_all(&self, mut sends: Vec<Vec<f64>>) -> Vec<Vec<f64>> {
         let n = self.world.size() as usize;
         assert_eq!(sends.len(), n, "one buffer per rank");
+        let me = self.world.rank() as usize;
+        let own = std::mem::take(&mut sends[me]);
         let send_counts: Vec<Count> = sends.iter().map(|s| s.len() as Count).collect();
         let mut recv_counts = vec![0 as Count; n];
         self.world
@@ -131,7 +133,9 @@ impl Comm for MpiComm {
             let mut into = PartitionMut::new(&mut buf[..], &recv_counts[..], &recv_displs[..]);
             self.world.all_to_all_varcount_into(&part, &mut into);
         }
-        split(&buf, &recv_counts)
+        let mut out = split(&buf, &recv_counts);
+        out[me] = own;
+        out
     }
     fn gather_bytes(&self, local: &[u8]) -> Option<Vec<Vec<u8>>> {
         let root = self.world.process_at_rank(0);

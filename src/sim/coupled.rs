@@ -24,8 +24,9 @@ pub struct PhaseTimes {
     pub spread: f64,
     pub fluid: f64,
     pub interpolate: f64,
-    /// Distributed runs: the exchanges of ghost nodes, of their velocities and of migrating
-    /// capsules between ranks (not counted in the phases above).
+    /// Distributed runs: the ghost-node costs, not counted in the phases above: packing,
+    /// sending and merging the ghost nodes, sending back and placing their velocities, and
+    /// migrating capsules.
     pub exchange: f64,
 }
 
