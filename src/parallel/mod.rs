@@ -5,8 +5,8 @@
 //!
 //! A distributed run gives bitwise the results of a serial run, on any number of ranks: every
 //! number is computed by the same arithmetic in the same order, only on another rank
-//! ([`decomposition`], [`crate::fluid::stats`]). Rank 0 writes every file; the others compute
-//! and take part in the collectives.
+//! ([`decomposition`], [`crate::fluid::stats`]). Rank 0 writes the CSV and JSON files and the
+//! checkpoints; every rank writes its own piece of each VTK snapshot (rank 0 the masters).
 //!
 //! Capsules are owned by the rank holding their centroid, with ghost nodes near each slab and
 //! migration ([`capsules`]).
