@@ -459,7 +459,7 @@ pub fn step_owned(sys: &mut Coupled) {
         &mut contact,
         |i| home[i],
     );
-    // The same sum as the serial step: ((elastic + viscous) + contact) + external.
+    // The sum of `Coupled::sum_forces`: ((elastic + viscous) + contact) + external.
     let total: Vec<[f64; 3]> = list
         .iter()
         .zip(&contact)
@@ -505,22 +505,8 @@ pub fn step_owned(sys: &mut Coupled) {
     );
     // Packing, sending and placing the velocities count as exchange time.
     let exchange_back = tb.elapsed().as_secs_f64();
-    for ((((f, e), v), kf), c) in sys
-        .forces
-        .iter_mut()
-        .zip(sys.capsules.elastic_forces())
-        .zip(sys.capsules.viscous_forces())
-        .zip(&sys.contact_forces)
-        .zip(&sys.owner)
-    {
-        let g = sys.node_force[*c as usize];
-        *f = std::array::from_fn(|a| e[a] + v[a] + kf[a] + g[a]);
-    }
-    for (x, u) in sys.capsules.positions_mut().iter_mut().zip(&sys.velocities) {
-        x[0] += u[0];
-        x[1] += u[1];
-        x[2] += u[2];
-    }
+    sys.sum_forces();
+    sys.move_nodes();
     let owned = sys.capsules.num_nodes();
     let o = sys.ranks.as_mut().expect("distributed");
     o.share = share;

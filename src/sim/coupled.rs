@@ -185,21 +185,7 @@ impl Coupled {
             &self.contact,
             &mut self.contact_forces,
         );
-        for ((((f, e), v), k), c) in self
-            .forces
-            .iter_mut()
-            .zip(self.capsules.elastic_forces())
-            .zip(self.capsules.viscous_forces())
-            .zip(&self.contact_forces)
-            .zip(&self.owner)
-        {
-            let g = self.node_force[*c as usize];
-            *f = [
-                e[0] + v[0] + k[0] + g[0],
-                e[1] + v[1] + k[1] + g[1],
-                e[2] + v[2] + k[2] + g[2],
-            ];
-        }
+        self.sum_forces();
         let t1 = Instant::now();
         self.fluid.spread(
             &mut self.spread_buffers,
@@ -217,6 +203,34 @@ impl Coupled {
             self.capsules.positions(),
             &mut self.velocities,
         );
+        self.move_nodes();
+        let t4 = Instant::now();
+        self.times.membrane_forces += (tc - t0).as_secs_f64();
+        self.times.contact += (t1 - tc).as_secs_f64();
+        self.times.spread += (t2 - t1).as_secs_f64();
+        self.times.fluid += (t3 - t2).as_secs_f64();
+        self.times.interpolate += (t4 - t3).as_secs_f64();
+        Ok(())
+    }
+
+    /// The total force of every node held: ((elastic + viscous) + contact) + external, the one
+    /// order of the sum in serial and distributed steps.
+    pub(crate) fn sum_forces(&mut self) {
+        for ((((f, e), v), k), c) in self
+            .forces
+            .iter_mut()
+            .zip(self.capsules.elastic_forces())
+            .zip(self.capsules.viscous_forces())
+            .zip(&self.contact_forces)
+            .zip(&self.owner)
+        {
+            let g = self.node_force[*c as usize];
+            *f = std::array::from_fn(|a| e[a] + v[a] + k[a] + g[a]);
+        }
+    }
+
+    /// Moves every node held by its interpolated velocity, x ← x + u Δt.
+    pub(crate) fn move_nodes(&mut self) {
         for (x, u) in self
             .capsules
             .positions_mut()
@@ -227,13 +241,6 @@ impl Coupled {
             x[1] += u[1];
             x[2] += u[2];
         }
-        let t4 = Instant::now();
-        self.times.membrane_forces += (tc - t0).as_secs_f64();
-        self.times.contact += (t1 - tc).as_secs_f64();
-        self.times.spread += (t2 - t1).as_secs_f64();
-        self.times.fluid += (t3 - t2).as_secs_f64();
-        self.times.interpolate += (t4 - t3).as_secs_f64();
-        Ok(())
     }
 
     /// Stresslets of capsule c about `centroid`, S = −Σ_i (x_i − x_c) ⊗ φ_i symmetrised
