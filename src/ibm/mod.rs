@@ -375,12 +375,8 @@ pub fn interpolate_starting_in(
     let mine: Vec<usize> = positions
         .par_iter()
         .enumerate()
-        .filter(|(_, p)| {
-            let s = grid
-                .stencil(k, **p)
-                .expect("node outside the fluid: call check_inside first");
-            rows.contains(&(s.sy.first.rem_euclid(ny as i64) as usize))
-        })
+        // The first row of the y stencil only: no weights are needed to pick the nodes.
+        .filter(|(_, p)| rows.contains(&(k.span(p[1]).0.rem_euclid(ny as i64) as usize)))
         .map(|(n, _)| n)
         .collect();
     let picked: Vec<[f64; 3]> = mine.iter().map(|&n| positions[n]).collect();

@@ -41,7 +41,6 @@ use std::time::Instant;
 /// Which capsules this rank holds, and how to find the rank of any node or capsule.
 pub struct Ownership {
     pub(crate) comm: Arc<dyn Comm>,
-    slabs: YSlabs,
     /// The rank of every lattice row y.
     row_rank: Vec<usize>,
     /// Global index of each capsule held, in the order of the container (ascending after
@@ -85,7 +84,6 @@ impl Ownership {
         Some(Self {
             comm,
             row_rank: (0..ny).map(|y| slabs.owner(y)).collect(),
-            slabs,
             ids: (0..node_counts.len()).collect(),
             node_base,
             replicated: true,
@@ -102,7 +100,7 @@ impl Ownership {
     fn owner_of(&self, x: &[[f64; 3]], ny: usize) -> usize {
         let cy = x.iter().map(|p| p[1]).sum::<f64>() / x.len() as f64;
         let row = (cy.rem_euclid(ny as f64).floor() as usize).min(ny - 1);
-        self.slabs.owner(row)
+        self.row_rank[row]
     }
 }
 

@@ -227,7 +227,8 @@ impl<S: Storage> FluidSolver for DistributedFluid<S> {
             .flat_map(|z| (0..nx).map(move |x| x + nx * h * z))
             .flat_map(|k| [rho[k], u[k][0], u[k][1], u[k][2]])
             .collect();
-        let (_, next) = self.comm.ring_exchange(&first, &first);
+        // Only the previous rank needs it: nothing travels the other way.
+        let (_, next) = self.comm.ring_exchange(&first, &[]);
         if rows.end == ny {
             return ([rows.start, rows.end - 1], rho, u);
         }
@@ -382,7 +383,8 @@ impl<S: Storage> FluidSolver for DistributedFluid<S> {
                 }
             }
         }
-        let (_, above) = self.comm.ring_exchange(&first, &first);
+        // Only the previous rank needs it: nothing travels the other way.
+        let (_, above) = self.comm.ring_exchange(&first, &[]);
         let velocity = |row: usize, x: usize| -> [f64; 3] {
             let (y, z) = (row % ny, row / ny);
             if rows.contains(&y) {

@@ -167,7 +167,11 @@ impl Coupled {
     pub fn step(&mut self) -> Result<(), WallError> {
         if self.ranks.is_some() {
             self.agree_nodes();
-            self.check_inside()?;
+            // Unless the capsules are gathered (for outputs, or because some rank found a bad
+            // node), the agreed check has passed every node held here already.
+            if self.ranks.as_ref().is_some_and(|o| o.replicated) {
+                self.check_inside()?;
+            }
             owned::step_owned(self);
             if let Some(o) = &mut self.ranks {
                 o.agreed = false;

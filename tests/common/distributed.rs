@@ -87,14 +87,22 @@ pub fn copy_dir(from: &Path, to: &Path) {
     }
 }
 
-/// The piece extent and the appended data blocks of a `.vti` file's bytes.
-pub fn vti_blocks_of(bytes: &[u8]) -> ([usize; 6], Vec<Vec<u8>>) {
+/// The XML head of a VTK file's bytes and where its appended raw data starts.
+fn split_appended(bytes: &[u8]) -> (String, usize) {
     let marker = b"encoding=\"raw\">\n_";
     let at = bytes
         .windows(marker.len())
         .position(|w| w == marker)
         .unwrap();
-    let head = String::from_utf8_lossy(&bytes[..at]).to_string();
+    (
+        String::from_utf8_lossy(&bytes[..at]).to_string(),
+        at + marker.len(),
+    )
+}
+
+/// The piece extent and the appended data blocks of a `.vti` file's bytes.
+pub fn vti_blocks_of(bytes: &[u8]) -> ([usize; 6], Vec<Vec<u8>>) {
+    let (head, data) = split_appended(bytes);
     let key = "<Piece Extent=\"";
     let s = head.find(key).unwrap() + key.len();
     let e = head[s..].find('"').unwrap();
@@ -103,7 +111,7 @@ pub fn vti_blocks_of(bytes: &[u8]) -> ([usize; 6], Vec<Vec<u8>>) {
         .map(|v| v.parse().unwrap())
         .collect();
     let mut blocks = Vec::new();
-    let mut p = at + marker.len();
+    let mut p = data;
     while p + 8 <= bytes.len() && bytes[p] != b'\n' {
         let n = u64::from_le_bytes(bytes[p..p + 8].try_into().unwrap()) as usize;
         blocks.push(bytes[p + 8..p + 8 + n].to_vec());
@@ -165,12 +173,7 @@ pub type VtpArray = (String, bool, Vec<u8>);
 /// The data arrays of a `.vtp` file's bytes, in file order, with the piece's numbers of points
 /// and polygons.
 pub fn vtp_blocks_of(bytes: &[u8]) -> (usize, usize, Vec<VtpArray>) {
-    let marker = b"encoding=\"raw\">\n_";
-    let at = bytes
-        .windows(marker.len())
-        .position(|w| w == marker)
-        .unwrap();
-    let head = String::from_utf8_lossy(&bytes[..at]).to_string();
+    let (head, data) = split_appended(bytes);
     let attr = |tag: &str, name: &str| -> String {
         let key = format!(" {name}=\"");
         let s = tag.find(&key).unwrap() + key.len();
@@ -188,7 +191,7 @@ pub fn vtp_blocks_of(bytes: &[u8]) -> (usize, usize, Vec<VtpArray>) {
             per_point = false;
         } else if tag.starts_with("DataArray ") {
             let off: usize = attr(tag, "offset").parse().unwrap();
-            let p = at + marker.len() + off;
+            let p = data + off;
             let n = u64::from_le_bytes(bytes[p..p + 8].try_into().unwrap()) as usize;
             arrays.push((
                 attr(tag, "Name"),
