@@ -14,6 +14,10 @@ pub struct ForceField {
     /// Rows written since the last clear, and the same as a list in first-touch order.
     dirty: Vec<bool>,
     touched: Vec<usize>,
+    /// Rows still holding what was written before the last [`ForceField::clear_lazily`]: each
+    /// is reset when first written again, or by [`ForceField::settle`].
+    stale: Vec<bool>,
+    stale_rows: Vec<usize>,
     uniform: Option<[f64; 3]>,
 }
 
@@ -26,6 +30,8 @@ impl ForceField {
             active: vec![false; ny * nz],
             dirty: vec![false; ny * nz],
             touched: Vec::new(),
+            stale: vec![false; ny * nz],
+            stale_rows: Vec::new(),
             uniform: None,
         }
     }
@@ -35,6 +41,11 @@ impl ForceField {
     pub fn add(&mut self, idx: usize, f: [f64; 3]) {
         let row = idx / self.nx;
         if !self.dirty[row] {
+            if self.stale[row] {
+                self.stale[row] = false;
+                let g = self.uniform.unwrap_or([0.0; 3]);
+                self.f[row * self.nx..(row + 1) * self.nx].fill(g);
+            }
             self.dirty[row] = true;
             self.active[row] = true;
             self.touched.push(row);
@@ -77,13 +88,39 @@ impl ForceField {
 
     /// Resets the field to the uniform part, touching only rows written since the last clear.
     pub fn clear(&mut self) {
-        let g = self.uniform.unwrap_or([0.0; 3]);
+        self.clear_lazily();
+        self.settle();
+    }
+
+    /// [`ForceField::clear`], deferred: the rows written since the last clear read as reset
+    /// (inactive) at once, but their cells are reset only when a row is first written again
+    /// (it is then about to be in cache anyway), or by [`ForceField::settle`]. Spreading does
+    /// this: a dense suspension writes almost every row every step, and a separate reset pass
+    /// streamed the whole field through memory once more. Call `settle` before the cells are
+    /// read.
+    pub fn clear_lazily(&mut self) {
+        let on = self.uniform.is_some();
         for &row in &self.touched {
-            self.f[row * self.nx..(row + 1) * self.nx].fill(g);
             self.dirty[row] = false;
-            self.active[row] = self.uniform.is_some();
+            self.active[row] = on;
+            if !self.stale[row] {
+                self.stale[row] = true;
+                self.stale_rows.push(row);
+            }
         }
         self.touched.clear();
+    }
+
+    /// Resets the rows that [`ForceField::clear_lazily`] left and nothing wrote since.
+    pub fn settle(&mut self) {
+        let g = self.uniform.unwrap_or([0.0; 3]);
+        for &row in &self.stale_rows {
+            if self.stale[row] {
+                self.stale[row] = false;
+                self.f[row * self.nx..(row + 1) * self.nx].fill(g);
+            }
+        }
+        self.stale_rows.clear();
     }
 
     /// Runs `f` on consecutive slabs of `rows` rows (the last one shorter), in parallel: each
@@ -94,19 +131,23 @@ impl ForceField {
         use rayon::prelude::*;
         let nx = self.nx;
         let rows = rows.max(1);
+        let self_uniform = self.uniform.unwrap_or([0.0; 3]);
         let touched: Vec<Vec<usize>> = self
             .f
             .par_chunks_mut(rows * nx)
             .zip(self.active.par_chunks_mut(rows))
             .zip(self.dirty.par_chunks_mut(rows))
+            .zip(self.stale.par_chunks_mut(rows))
             .enumerate()
-            .map(|(k, ((f_, active), dirty))| {
+            .map(|(k, (((f_, active), dirty), stale))| {
                 let mut slab = ForceSlab {
                     nx,
                     row0: k * rows,
                     f: f_,
                     active,
                     dirty,
+                    stale,
+                    uniform: self_uniform,
                     touched: Vec::new(),
                 };
                 f(k * rows, &mut slab);
@@ -142,6 +183,8 @@ pub struct ForceSlab<'a> {
     f: &'a mut [[f64; 3]],
     active: &'a mut [bool],
     dirty: &'a mut [bool],
+    stale: &'a mut [bool],
+    uniform: [f64; 3],
     touched: Vec<usize>,
 }
 
@@ -154,16 +197,46 @@ impl ForceSlab<'_> {
     /// Adds `f` to cell x of row `row` (= y + ny z, one of this slab's rows).
     #[inline]
     pub fn add(&mut self, row: usize, x: usize, f: [f64; 3]) {
+        let c = &mut self.row_mut(row)[x];
+        c[0] += f[0];
+        c[1] += f[1];
+        c[2] += f[2];
+    }
+
+    /// Asks the cache for cell x of row `row` (if it is one of this slab's) and its
+    /// neighbour.
+    #[inline(always)]
+    pub fn prefetch(&self, row: usize, x: usize) {
+        #[cfg(target_arch = "x86_64")]
+        if let Some(r) = row
+            .checked_sub(self.row0)
+            .filter(|&r| r < self.active.len())
+        {
+            let at = (r * self.nx + x).min(self.f.len() - 1);
+            // SAFETY: a prefetch never faults; the address is inside the slab.
+            unsafe {
+                let p = self.f.as_ptr().add(at) as *const i8;
+                std::arch::x86_64::_mm_prefetch(p, std::arch::x86_64::_MM_HINT_T0);
+                std::arch::x86_64::_mm_prefetch(p.add(40), std::arch::x86_64::_MM_HINT_T0);
+            }
+        }
+    }
+
+    /// The cells of row `row` (one of this slab's rows), marked as written and active.
+    #[inline]
+    pub fn row_mut(&mut self, row: usize) -> &mut [[f64; 3]] {
         let r = row - self.row0;
+        let cells = &mut self.f[r * self.nx..(r + 1) * self.nx];
         if !self.dirty[r] {
+            if self.stale[r] {
+                self.stale[r] = false;
+                cells.fill(self.uniform);
+            }
             self.dirty[r] = true;
             self.active[r] = true;
             self.touched.push(row);
         }
-        let c = &mut self.f[r * self.nx + x];
-        c[0] += f[0];
-        c[1] += f[1];
-        c[2] += f[2];
+        cells
     }
 }
 
@@ -181,6 +254,28 @@ mod tests {
         f.clear();
         assert_eq!(f.total(), [0.0; 3]);
         assert!(f.active.iter().all(|a| !a));
+        // A lazy clear: rows read as reset at once, their cells once written again or settled.
+        f.add(5, [1.0, 2.0, 3.0]);
+        f.add(17, [1.0, 0.0, 0.0]);
+        f.clear_lazily();
+        assert!(f.active.iter().all(|a| !a));
+        f.add(6, [0.5, 0.0, 0.0]);
+        assert_eq!(
+            f.get(5),
+            [0.0; 3],
+            "a stale row is reset when first written"
+        );
+        assert_eq!(f.get(6), [0.5, 0.0, 0.0]);
+        f.par_slabs(2, |_, slab| {
+            if slab.rows().contains(&4) {
+                slab.add(4, 0, [0.25, 0.0, 0.0]);
+            }
+        });
+        assert_eq!(f.get(17), [0.0; 3], "the same through a slab");
+        assert_eq!(f.get(16), [0.25, 0.0, 0.0]);
+        f.settle();
+        assert_eq!(f.total(), [0.75, 0.0, 0.0]);
+        f.clear();
         f.set_uniform(Some([1e-3, 0.0, 0.0]));
         f.add(0, [1.0, 0.0, 0.0]);
         f.clear();

@@ -124,6 +124,21 @@ pub struct Fluid<S: Storage> {
     step_u_at: u64,
 }
 
+/// The velocity of the last step of a fluid, as the immersed boundary interpolates it
+/// ([`Fluid::step_velocity_in_row`]), with prefetching.
+pub struct StepVelocity<'a, S: Storage>(pub &'a Fluid<S>);
+
+impl<S: Storage> crate::ibm::VelocityRows for StepVelocity<'_, S> {
+    #[inline(always)]
+    fn at(&self, row: usize, x: usize) -> [f64; 3] {
+        self.0.step_velocity_in_row(row, x)
+    }
+    #[inline(always)]
+    fn prefetch(&self, row: usize, x: usize) {
+        self.0.prefetch_step_velocity(row, x)
+    }
+}
+
 /// Raw pointer that may be shared by the plane tasks: each task writes disjoint cells.
 #[derive(Clone, Copy)]
 struct SharedMut<S>(*mut S);
@@ -197,13 +212,36 @@ impl<S: Storage> Fluid<S> {
     }
 
     /// [`Self::step_velocity`] of cell x of row `row` (= y + ny z).
-    #[inline]
+    #[inline(always)]
     pub fn step_velocity_in_row(&self, row: usize, x: usize) -> [f64; 3] {
         let idx = row * self.nx + x;
         match &self.step_u {
             Some(u) if self.step_u_at == self.steps && self.force.row_active(row) => u[idx],
-            _ => self.velocity(idx),
+            _ => self.velocity_cold(idx),
         }
+    }
+
+    /// Asks the cache for the kept step velocity of cell x of row `row` (nothing if none is
+    /// kept).
+    #[inline(always)]
+    pub fn prefetch_step_velocity(&self, row: usize, x: usize) {
+        #[cfg(target_arch = "x86_64")]
+        if let Some(u) = &self.step_u {
+            let at = (row * self.nx + x).min(u.len() - 1);
+            // SAFETY: a prefetch never faults; the address is inside the array.
+            unsafe {
+                let p = u.as_ptr().add(at) as *const i8;
+                std::arch::x86_64::_mm_prefetch(p, std::arch::x86_64::_MM_HINT_T0);
+                std::arch::x86_64::_mm_prefetch(p.add(40), std::arch::x86_64::_MM_HINT_T0);
+            }
+        }
+    }
+
+    /// [`Self::velocity`] off the hot path of the interpolation (rows without force).
+    #[cold]
+    #[inline(never)]
+    fn velocity_cold(&self, idx: usize) -> [f64; 3] {
+        self.velocity(idx)
     }
 
     pub fn size(&self) -> [usize; 3] {

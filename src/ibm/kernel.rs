@@ -34,32 +34,21 @@ impl KernelKind {
         }
     }
 
+    /// Lattice nodes per axis of a stencil.
+    pub fn width(self) -> usize {
+        match self {
+            KernelKind::TwoPoint => 2,
+            KernelKind::Peskin3 => 3,
+            KernelKind::Peskin4 => 4,
+        }
+    }
+
     /// φ(r) of the kernel.
     pub fn phi(self, r: f64) -> f64 {
-        let a = r.abs();
         match self {
-            // φ₂(r) = 1 − |r| for |r| ≤ 1 (the paper's §2.1).
-            KernelKind::TwoPoint => (1.0 - a).max(0.0),
-            // Roma, Peskin & Berger (1999) 3-point kernel.
-            KernelKind::Peskin3 => {
-                if a <= 0.5 {
-                    (1.0 + (1.0 - 3.0 * a * a).sqrt()) / 3.0
-                } else if a <= 1.5 {
-                    (5.0 - 3.0 * a - (-2.0 + 6.0 * a - 3.0 * a * a).max(0.0).sqrt()) / 6.0
-                } else {
-                    0.0
-                }
-            }
-            // Peskin (2002) 4-point kernel.
-            KernelKind::Peskin4 => {
-                if a <= 1.0 {
-                    (3.0 - 2.0 * a + (1.0 + 4.0 * a - 4.0 * a * a).sqrt()) / 8.0
-                } else if a <= 2.0 {
-                    (5.0 - 2.0 * a - (-7.0 + 12.0 * a - 4.0 * a * a).max(0.0).sqrt()) / 8.0
-                } else {
-                    0.0
-                }
-            }
+            KernelKind::TwoPoint => TwoPoint::phi(r),
+            KernelKind::Peskin3 => Peskin3::phi(r),
+            KernelKind::Peskin4 => Peskin4::phi(r),
         }
     }
 
@@ -68,9 +57,9 @@ impl KernelKind {
     #[inline]
     pub fn span(self, x: f64) -> (i64, usize) {
         match self {
-            KernelKind::TwoPoint => (x.floor() as i64, 2),
-            KernelKind::Peskin3 => (x.round() as i64 - 1, 3),
-            KernelKind::Peskin4 => (x.floor() as i64 - 1, 4),
+            KernelKind::TwoPoint => (TwoPoint::first(x), 2),
+            KernelKind::Peskin3 => (Peskin3::first(x), 3),
+            KernelKind::Peskin4 => (Peskin4::first(x), 4),
         }
     }
 
@@ -90,11 +79,179 @@ impl KernelKind {
     }
 }
 
+/// One kernel as a type with its width W as a constant, for the hot loops of spreading and
+/// interpolation: they dispatch once on [`KernelKind`] and the compiler unrolls the stencil.
+/// The weights are those of [`KernelKind::stencil`], bit for bit.
+pub trait Delta<const W: usize>: Send + Sync {
+    /// The kernel's name among the choices.
+    const KIND: KernelKind;
+    /// The first lattice index of the stencil of a point at coordinate x.
+    fn first(x: f64) -> i64;
+    /// φ(r).
+    fn phi(r: f64) -> f64;
+    /// The first index and the W weights φ(x − j).
+    #[inline(always)]
+    fn stencil(x: f64) -> (i64, [f64; W]) {
+        let first = Self::first(x);
+        (
+            first,
+            std::array::from_fn(|k| Self::phi(x - (first + k as i64) as f64)),
+        )
+    }
+}
+
+/// φ₂(r) = 1 − |r| for |r| ≤ 1 (the paper's §2.1).
+pub struct TwoPoint;
+/// Roma, Peskin & Berger (1999) 3-point kernel.
+pub struct Peskin3;
+/// Peskin (2002) 4-point kernel.
+pub struct Peskin4;
+
+impl Delta<2> for TwoPoint {
+    const KIND: KernelKind = KernelKind::TwoPoint;
+    #[inline(always)]
+    fn first(x: f64) -> i64 {
+        x.floor() as i64
+    }
+    #[inline(always)]
+    fn phi(r: f64) -> f64 {
+        (1.0 - r.abs()).max(0.0)
+    }
+}
+
+impl Delta<3> for Peskin3 {
+    const KIND: KernelKind = KernelKind::Peskin3;
+    #[inline(always)]
+    fn first(x: f64) -> i64 {
+        x.round() as i64 - 1
+    }
+    #[inline(always)]
+    fn phi(r: f64) -> f64 {
+        let a = r.abs();
+        if a <= 0.5 {
+            (1.0 + (1.0 - 3.0 * a * a).sqrt()) / 3.0
+        } else if a <= 1.5 {
+            (5.0 - 3.0 * a - (-2.0 + 6.0 * a - 3.0 * a * a).max(0.0).sqrt()) / 6.0
+        } else {
+            0.0
+        }
+    }
+}
+
+impl Delta<4> for Peskin4 {
+    const KIND: KernelKind = KernelKind::Peskin4;
+    #[inline(always)]
+    fn first(x: f64) -> i64 {
+        x.floor() as i64 - 1
+    }
+    #[inline(always)]
+    fn phi(r: f64) -> f64 {
+        let a = r.abs();
+        if a <= 1.0 {
+            (3.0 - 2.0 * a + (1.0 + 4.0 * a - 4.0 * a * a).sqrt()) / 8.0
+        } else if a <= 2.0 {
+            (5.0 - 2.0 * a - (-7.0 + 12.0 * a - 4.0 * a * a).max(0.0).sqrt()) / 8.0
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Periodic wrap of lattice indices onto 0..n without an integer division on the hot path:
+/// node coordinates stay unwrapped and may lie many box lengths away (capsules near a wall
+/// travel far along x), so the remainder is needed for every node.
+#[derive(Clone, Copy, Debug)]
+pub struct Period {
+    n: i64,
+    inv: f64,
+}
+
+impl Period {
+    pub fn new(n: usize) -> Self {
+        assert!(n > 0, "a period must be positive");
+        Self {
+            n: n as i64,
+            inv: 1.0 / n as f64,
+        }
+    }
+
+    /// i mod n in 0..n (Euclidean), for |i| < 2⁵²: the quotient from the reciprocal is off
+    /// by at most one, which the two corrections undo.
+    #[inline(always)]
+    pub fn wrap(self, i: i64) -> usize {
+        if (0..self.n).contains(&i) {
+            return i as usize;
+        }
+        let q = (i as f64 * self.inv).floor() as i64;
+        let r = i - q * self.n;
+        (if r < 0 {
+            r + self.n
+        } else if r >= self.n {
+            r - self.n
+        } else {
+            r
+        }) as usize
+    }
+
+    /// The wrapped indices first, first + 1, … first + W − 1.
+    #[inline(always)]
+    pub fn run<const W: usize>(self, first: i64) -> [usize; W] {
+        let f = self.wrap(first);
+        let n = self.n as usize;
+        std::array::from_fn(|k| {
+            let v = f + k;
+            if v < n {
+                v
+            } else {
+                v % n
+            }
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     const ALL: [KernelKind; 3] = KernelKind::ALL;
+
+    #[test]
+    fn the_fast_wrap_is_the_euclidean_remainder() {
+        for n in [1usize, 2, 3, 7, 128, 1000] {
+            let p = Period::new(n);
+            let big = [
+                i64::from(i32::MAX) * 4096,
+                -(1i64 << 51) + 3,
+                (1i64 << 51) - 1,
+            ];
+            for i in (-5000i64..5000).chain(big) {
+                assert_eq!(p.wrap(i), i.rem_euclid(n as i64) as usize, "{i} mod {n}");
+            }
+            let r: [usize; 4] = p.run(-1);
+            for (k, v) in r.iter().enumerate() {
+                assert_eq!(*v, (k as i64 - 1).rem_euclid(n as i64) as usize);
+            }
+        }
+    }
+
+    #[test]
+    fn the_typed_kernels_give_the_weights_of_the_stencil() {
+        fn check<K: Delta<W>, const W: usize>(k: KernelKind) {
+            assert_eq!(k.width(), W);
+            for n in 0..2000 {
+                let x = -7.0 + n as f64 * 0.00731;
+                let (first, w) = K::stencil(x);
+                let s = k.stencil(x);
+                assert_eq!((first, W), (s.first, s.width), "{k:?} at {x}");
+                for j in 0..W {
+                    assert_eq!(w[j].to_bits(), s.weights[j].to_bits(), "{k:?} at {x}");
+                }
+            }
+        }
+        check::<TwoPoint, 2>(KernelKind::TwoPoint);
+        check::<Peskin3, 3>(KernelKind::Peskin3);
+        check::<Peskin4, 4>(KernelKind::Peskin4);
+    }
 
     #[test]
     fn kernels_are_partitions_of_unity_with_zero_first_moment() {

@@ -14,7 +14,7 @@ pub mod kernel;
 
 use crate::config::KernelKind;
 use crate::fluid::ForceField;
-use kernel::MAX_WIDTH;
+use kernel::{Delta, Period};
 use rayon::prelude::*;
 
 /// Where the lattice ends, for the stencils.
@@ -40,7 +40,8 @@ pub struct WallError {
     pub kernel: KernelKind,
 }
 
-/// The 3D stencil of a point: linear cell indices and weights.
+/// The 3D stencil of a point, for the serial reference of the tests.
+#[cfg(test)]
 #[derive(Clone, Copy, Debug)]
 struct Stencil3 {
     sx: kernel::Stencil1,
@@ -49,22 +50,32 @@ struct Stencil3 {
 }
 
 impl Grid {
+    /// The plane beyond the walls that the stencil of a point at height z reaches, if any.
     #[inline]
+    fn outside(&self, k: KernelKind, z: f64) -> Option<i64> {
+        if self.periodic_z {
+            return None;
+        }
+        let (first, width) = k.span(z);
+        let last = first + width as i64 - 1;
+        if first < 0 {
+            Some(first)
+        } else if last >= self.size[2] as i64 {
+            Some(last)
+        } else {
+            None
+        }
+    }
+
+    #[cfg(test)]
     fn stencil(&self, k: KernelKind, p: [f64; 3]) -> Result<Stencil3, i64> {
-        let sz = k.stencil(p[2]);
-        if !self.periodic_z {
-            let last = sz.first + sz.width as i64 - 1;
-            if sz.first < 0 {
-                return Err(sz.first);
-            }
-            if last >= self.size[2] as i64 {
-                return Err(last);
-            }
+        if let Some(plane) = self.outside(k, p[2]) {
+            return Err(plane);
         }
         Ok(Stencil3 {
             sx: k.stencil(p[0]),
             sy: k.stencil(p[1]),
-            sz,
+            sz: k.stencil(p[2]),
         })
     }
 
@@ -72,8 +83,13 @@ impl Grid {
     /// the tests).
     #[cfg(test)]
     fn for_each(&self, s: &Stencil3, mut f: impl FnMut(usize, f64)) {
-        let [nx, ny, _] = self.size;
-        let (xs, ys, zs) = self.wrapped(s);
+        let [nx, ny, nz] = self.size;
+        let axis = |st: &kernel::Stencil1, n: usize| -> Vec<usize> {
+            (0..st.width)
+                .map(|j| (st.first + j as i64).rem_euclid(n as i64) as usize)
+                .collect()
+        };
+        let (xs, ys, zs) = (axis(&s.sx, nx), axis(&s.sy, ny), axis(&s.sz, nz));
         for c in 0..s.sz.width {
             for b in 0..s.sy.width {
                 let wyz = s.sy.weights[b] * s.sz.weights[c];
@@ -85,25 +101,33 @@ impl Grid {
         }
     }
 
-    /// The wrapped lattice indices of a stencil along x, y and z: one Euclidean remainder per
-    /// axis (node coordinates stay unwrapped and may lie many box lengths away), then steps.
-    #[inline]
-    fn wrapped(
-        &self,
-        s: &Stencil3,
-    ) -> ([usize; MAX_WIDTH], [usize; MAX_WIDTH], [usize; MAX_WIDTH]) {
-        #[inline]
-        fn axis(st: &kernel::Stencil1, n: usize) -> [usize; MAX_WIDTH] {
-            let first = st.first.rem_euclid(n as i64) as usize;
-            let mut out = [0; MAX_WIDTH];
-            for (k, o) in out.iter_mut().enumerate().take(st.width) {
-                let v = first + k;
-                *o = if v < n { v } else { v % n };
-            }
-            out
-        }
-        let [nx, ny, nz] = self.size;
-        (axis(&s.sx, nx), axis(&s.sy, ny), axis(&s.sz, nz))
+    /// The periods of the three axes.
+    fn periods(&self) -> [Period; 3] {
+        self.size.map(Period::new)
+    }
+}
+
+#[inline(always)]
+fn prefetch<T>(p: &T) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch never faults.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch(p as *const T as *const i8, std::arch::x86_64::_MM_HINT_T0)
+    }
+}
+
+/// The wrapped cells and the weights of the stencil of a point, per axis.
+struct Stencil<const W: usize> {
+    cells: [[usize; W]; 3],
+    weights: [[f64; W]; 3],
+}
+
+#[inline(always)]
+fn stencil<K: Delta<W>, const W: usize>(periods: &[Period; 3], p: &[f64; 3]) -> Stencil<W> {
+    let s = [K::stencil(p[0]), K::stencil(p[1]), K::stencil(p[2])];
+    Stencil {
+        cells: std::array::from_fn(|a| periods[a].run::<W>(s[a].0)),
+        weights: s.map(|(_, w)| w),
     }
 }
 
@@ -115,32 +139,39 @@ pub fn check_inside(
     positions: &[[f64; 3]],
     capsule_of: impl Fn(usize) -> (usize, usize),
 ) -> Result<(), WallError> {
-    for (n, p) in positions.iter().enumerate() {
-        if let Err(plane) = grid.stencil(k, *p) {
+    if grid.periodic_z {
+        return Ok(());
+    }
+    let bad = positions
+        .par_iter()
+        .with_min_len(4096)
+        .position_first(|p| grid.outside(k, p[2]).is_some());
+    match bad {
+        None => Ok(()),
+        Some(n) => {
             let (capsule, node) = capsule_of(n);
-            return Err(WallError {
+            Err(WallError {
                 capsule,
                 node,
-                z: p[2],
-                plane,
+                z: positions[n][2],
+                plane: grid.outside(k, positions[n][2]).unwrap_or_default(),
                 nz: grid.size[2],
                 kernel: k,
-            });
+            })
         }
     }
-    Ok(())
 }
 
-/// Lattice planes per slab of the parallel spreading: small enough for many slabs per thread,
-/// large enough that most stencils fall in one slab.
+/// Lattice planes per slab of the parallel spreading, at least: small enough for several
+/// slabs per thread, large enough that most stencils fall in one slab. Any slab size gives the
+/// same sums (see [`spread_window`]), so the slabs may follow the thread count.
 const SLAB_PLANES: usize = 4;
 
 /// Spreads nodal forces onto the force field (added to what it holds), in parallel over slabs
-/// of [`SLAB_PLANES`] lattice planes: each slab adds the contributions of the nodes whose
-/// stencils reach it, to its own cells only. Nodes are copied into buckets by the lattice row
-/// their stencil starts in (in node order within a bucket) and visited bucket by bucket, so every
-/// cell sums its contributions in an order fixed by the node positions alone: the result does
-/// not depend on the thread count. Nodes must have passed [`check_inside`].
+/// of lattice planes: each slab adds the contributions of the nodes whose stencils reach it,
+/// to its own cells only. Every cell sums its contributions by the row (plane, then y) where a
+/// stencil starts, then in node order, whatever the slabs and the thread count. Nodes must have passed
+/// [`check_inside`].
 pub fn spread(
     grid: &Grid,
     k: KernelKind,
@@ -162,12 +193,13 @@ pub fn spread(
 /// allocate (and page-fault in) megabytes every step.
 #[derive(Debug, Default)]
 pub struct SpreadBuffers {
-    first: Vec<u32>,
-    /// (position, force) of every node, bucket after bucket (by the lattice row, y + ny z,
-    /// where its stencil starts): the slabs read them in sequence, and consecutive nodes
-    /// write to neighbouring cells, which stay in cache.
-    sorted: Vec<([f64; 3], [f64; 3])>,
+    /// The (wrapped) lattice row y + ny z where each node's stencil starts, or SKIP.
+    row: Vec<u32>,
+    /// Node indices, row after row (in node order within a row): consecutive nodes write to
+    /// the same few rows, which stay in the L1 cache.
+    order: Vec<u32>,
     start: Vec<usize>,
+    fill: Vec<usize>,
 }
 
 /// [`spread`] with buffers kept by the caller.
@@ -198,9 +230,9 @@ pub struct RowWindow {
 }
 
 /// [`spread_with`] onto the rows of `window` only (contributions to other rows are skipped).
-/// Each cell adds its contributions in the order of the whole-lattice spreading (by the plane
-/// and row where a stencil starts, then node order), so a slab holds bitwise what the same rows
-/// of a serial field hold.
+/// Each cell adds its contributions in the order of the whole-lattice spreading (by the row
+/// where a stencil starts, plane by plane, then node order), so a slab holds bitwise what the same rows of a
+/// serial field hold, given the nodes in the same order.
 pub fn spread_window(
     buf: &mut SpreadBuffers,
     grid: &Grid,
@@ -210,72 +242,98 @@ pub fn spread_window(
     field: &mut ForceField,
     window: &RowWindow,
 ) {
+    assert_eq!(positions.len(), forces.len(), "one force per node");
+    assert!(
+        positions.len() < u32::MAX as usize,
+        "more than 2³² − 1 nodes on one rank"
+    );
+    match k {
+        KernelKind::TwoPoint => {
+            spread_k::<kernel::TwoPoint, 2>(buf, grid, positions, forces, field, window)
+        }
+        KernelKind::Peskin3 => {
+            spread_k::<kernel::Peskin3, 3>(buf, grid, positions, forces, field, window)
+        }
+        KernelKind::Peskin4 => {
+            spread_k::<kernel::Peskin4, 4>(buf, grid, positions, forces, field, window)
+        }
+    }
+}
+
+/// [`spread_window`] for one kernel.
+fn spread_k<K: Delta<W>, const W: usize>(
+    buf: &mut SpreadBuffers,
+    grid: &Grid,
+    positions: &[[f64; 3]],
+    forces: &[[f64; 3]],
+    field: &mut ForceField,
+    window: &RowWindow,
+) {
     let [_, ny, nz] = grid.size;
+    let periods = grid.periods();
     let (y0, y1, off, fny) = (
         window.rows.start,
         window.rows.end,
         window.offset,
         window.field_ny,
     );
-    let stencil = |p: &[f64; 3]| {
-        grid.stencil(k, *p)
-            .expect("node outside the fluid: call check_inside first")
-    };
-    // Nodes bucketed by the (wrapped) plane their stencil starts in; stable, so in node order
-    // within a plane.
-    let SpreadBuffers {
-        first,
-        sorted,
-        start,
-    } = buf;
-    let width = k.stencil(0.25).width as i64;
     // Nodes whose stencil misses the window's rows are left out (SKIP): a slab of a distributed
     // run buckets only the nodes near it. Dropping nodes keeps the order of the others, so each
     // cell still sums in the whole-lattice order.
     const SKIP: u32 = u32::MAX;
     let whole = y0 == 0 && y1 == ny;
-    first.clear();
+    let SpreadBuffers {
+        row,
+        order,
+        start,
+        fill,
+    } = buf;
     positions
         .par_iter()
+        .with_min_len(4096)
         .map(|p| {
-            let s = stencil(p);
-            let y = s.sy.first.rem_euclid(ny as i64) as usize;
-            let z = s.sz.first.rem_euclid(nz as i64) as usize;
-            // Rows y … y + width − 1 (wrapped) against y0 … y1 − 1.
-            let hits = whole || (0..width as usize).any(|b| (y0..y1).contains(&((y + b) % ny)));
-            if hits {
-                (y + ny * z) as u32
-            } else {
-                SKIP
+            assert!(
+                grid.outside(K::KIND, p[2]).is_none(),
+                "node outside the fluid: call check_inside first"
+            );
+            let y = periods[1].wrap(K::first(p[1]));
+            // Rows y … y + W − 1 (wrapped) against y0 … y1 − 1.
+            if !whole && !(0..W).any(|b| (y0..y1).contains(&((y + b) % ny))) {
+                return SKIP;
             }
+            (y + ny * periods[2].wrap(K::first(p[2]))) as u32
         })
-        .collect_into_vec(first);
+        .collect_into_vec(row);
+    // A counting sort by row, stable: node order within a row.
     let rows = ny * nz;
     start.clear();
     start.resize(rows + 1, 0);
-    let mut kept = 0;
-    for &r in first.iter().filter(|&&r| r != SKIP) {
+    for &r in row.iter().filter(|&&r| r != SKIP) {
         start[r as usize + 1] += 1;
-        kept += 1;
     }
     for r in 0..rows {
         start[r + 1] += start[r];
     }
-    let mut fill: Vec<usize> = start[..rows].to_vec();
-    sorted.resize(kept, ([0.0; 3], [0.0; 3]));
-    for ((&z, p), f) in first.iter().zip(positions).zip(forces) {
-        if z != SKIP {
-            sorted[fill[z as usize]] = (*p, *f);
-            fill[z as usize] += 1;
+    fill.clear();
+    fill.extend_from_slice(&start[..rows]);
+    order.resize(start[rows], 0);
+    for (n, &r) in row.iter().enumerate() {
+        if r != SKIP {
+            order[fill[r as usize]] = n as u32;
+            fill[r as usize] += 1;
         }
     }
-    let (sorted, start) = (&*sorted, &*start);
-    field.par_slabs(SLAB_PLANES * fny, |row0, slab| {
+    let (order, start) = (&*order, &*start);
+    let planes_per_slab = SLAB_PLANES
+        .max(nz / (4 * rayon::current_num_threads()))
+        .max(W - 1);
+    field.par_slabs(planes_per_slab * fny, |row0, slab| {
         let z0 = row0 / fny;
-        let z1 = (z0 + SLAB_PLANES).min(nz);
-        // Stencils starting in planes z0 − (width − 1) … z1 − 1 reach the slab; in a periodic
-        // box smaller than that range each plane is visited once.
-        let lo = z0 as i64 - (width - 1);
+        let z1 = (z0 + planes_per_slab).min(nz);
+        // Stencils starting in planes z0 − (W − 1) … z1 − 1 reach the slab, visited in
+        // ascending order (each cell sums by start plane); in a periodic box smaller than that
+        // range each plane is visited once.
+        let lo = z0 as i64 - (W as i64 - 1);
         let planes = (z1 as i64 - lo).min(nz as i64);
         for t in 0..planes {
             let p = lo + t;
@@ -286,24 +344,53 @@ pub fn spread_window(
             } else {
                 p as usize
             };
-            for (p, f) in &sorted[start[plane * ny]..start[(plane + 1) * ny]] {
-                let s = stencil(p);
-                let (xs, ys, zs) = grid.wrapped(&s);
-                for c in 0..s.sz.width {
+            let nodes = &order[start[plane * ny]..start[(plane + 1) * ny]];
+            for (j, &n) in nodes.iter().enumerate() {
+                if let Some(&m) = nodes.get(j + 2 * LOOKAHEAD) {
+                    prefetch(&positions[m as usize]);
+                    prefetch(&forces[m as usize]);
+                }
+                if let Some(&m) = nodes.get(j + LOOKAHEAD) {
+                    let q = &positions[m as usize];
+                    let x = periods[0].wrap(K::first(q[0]));
+                    let y = periods[1].wrap(K::first(q[1]));
+                    let z = periods[2].wrap(K::first(q[2]));
+                    for c in 0..W {
+                        let zz = z + c;
+                        if zz < z0 || zz >= z1 {
+                            continue;
+                        }
+                        for b in 0..W {
+                            let yy = y + b;
+                            if yy < y0 || yy >= y1 {
+                                continue;
+                            }
+                            slab.prefetch((yy - y0 + off) + fny * zz, x);
+                        }
+                    }
+                }
+                let (p, f) = (&positions[n as usize], forces[n as usize]);
+                let s = stencil::<K, W>(&periods, p);
+                let [xs, ys, zs] = s.cells;
+                let [wx, wy, wz] = s.weights;
+                for c in 0..W {
                     let z = zs[c];
                     if z < z0 || z >= z1 {
                         continue;
                     }
-                    for b in 0..s.sy.width {
+                    for b in 0..W {
                         let y = ys[b];
                         if y < y0 || y >= y1 {
                             continue;
                         }
-                        let wyz = s.sy.weights[b] * s.sz.weights[c];
-                        let row = (y - y0 + off) + fny * z;
-                        for a in 0..s.sx.width {
-                            let w = s.sx.weights[a] * wyz;
-                            slab.add(row, xs[a], [w * f[0], w * f[1], w * f[2]]);
+                        let wyz = wy[b] * wz[c];
+                        let cells = slab.row_mut((y - y0 + off) + fny * z);
+                        for a in 0..W {
+                            let w = wx[a] * wyz;
+                            let cell = &mut cells[xs[a]];
+                            cell[0] += w * f[0];
+                            cell[1] += w * f[1];
+                            cell[2] += w * f[2];
                         }
                     }
                 }
@@ -324,38 +411,97 @@ pub fn interpolate(
     interpolate_rows(grid, k, positions, |row, x| velocity(row * nx + x), out)
 }
 
-/// [`interpolate`] with the velocity looked up by lattice row (y + ny z) and x, so that a
-/// per-row property (the force field's row mask) is found once per stencil row.
+/// Where the interpolation reads the velocity: by lattice row (y + ny z) and x, so that a
+/// per-row property (the force field's row mask) is found once per stencil row. Any
+/// `Fn(row, x) -> u` is one.
+pub trait VelocityRows: Sync {
+    fn at(&self, row: usize, x: usize) -> [f64; 3];
+    /// A hint that cell x of `row` will be read soon (none by default).
+    #[inline(always)]
+    fn prefetch(&self, _row: usize, _x: usize) {}
+}
+
+impl<F: Fn(usize, usize) -> [f64; 3] + Sync> VelocityRows for F {
+    #[inline(always)]
+    fn at(&self, row: usize, x: usize) -> [f64; 3] {
+        self(row, x)
+    }
+}
+
+/// [`interpolate`] with the velocity looked up by lattice row and x ([`VelocityRows`]).
 pub fn interpolate_rows(
     grid: &Grid,
     k: KernelKind,
     positions: &[[f64; 3]],
-    velocity: impl Fn(usize, usize) -> [f64; 3] + Sync,
+    velocity: impl VelocityRows,
     out: &mut [[f64; 3]],
 ) {
+    match k {
+        KernelKind::TwoPoint => {
+            interpolate_k::<kernel::TwoPoint, 2>(grid, positions, &velocity, out)
+        }
+        KernelKind::Peskin3 => interpolate_k::<kernel::Peskin3, 3>(grid, positions, &velocity, out),
+        KernelKind::Peskin4 => interpolate_k::<kernel::Peskin4, 4>(grid, positions, &velocity, out),
+    }
+}
+
+/// Nodes ahead of the one being interpolated or spread whose lattice cells are asked for:
+/// the stencil cells of a node are scattered over W² rows, and waiting for each of them in
+/// turn made both passes latency-bound (twice as slow on the 400-capsule suspension).
+const LOOKAHEAD: usize = 12;
+
+/// [`interpolate_rows`] for one kernel: u = Σ_c Σ_b Σ_a (φ_a (φ_b φ_c)) u(a, b, c), summed
+/// in that order.
+fn interpolate_k<K: Delta<W>, const W: usize>(
+    grid: &Grid,
+    positions: &[[f64; 3]],
+    velocity: &impl VelocityRows,
+    out: &mut [[f64; 3]],
+) {
+    assert_eq!(positions.len(), out.len(), "one velocity per node");
     let ny = grid.size[1];
-    out.par_iter_mut()
-        .zip(positions.par_iter())
-        .for_each(|(u, p)| {
-            let s = grid
-                .stencil(k, *p)
-                .expect("node outside the fluid: call check_inside first");
-            let (xs, ys, zs) = grid.wrapped(&s);
-            let mut acc = [0.0; 3];
-            for c in 0..s.sz.width {
-                for b in 0..s.sy.width {
-                    let wyz = s.sy.weights[b] * s.sz.weights[c];
-                    let row = ys[b] + ny * zs[c];
-                    for a in 0..s.sx.width {
-                        let w = s.sx.weights[a] * wyz;
-                        let v = velocity(row, xs[a]);
-                        acc[0] += w * v[0];
-                        acc[1] += w * v[1];
-                        acc[2] += w * v[2];
+    let periods = grid.periods();
+    out.par_chunks_mut(512)
+        .zip(positions.par_chunks(512))
+        .for_each(|(out, positions)| {
+            for (j, (u, p)) in out.iter_mut().zip(positions).enumerate() {
+                if let Some(q) = positions.get(j + LOOKAHEAD) {
+                    let x = periods[0].wrap(K::first(q[0]));
+                    let y = periods[1].wrap(K::first(q[1]));
+                    let z = periods[2].wrap(K::first(q[2]));
+                    // Only a hint: a wrong cell near a periodic edge costs nothing.
+                    let nz = grid.size[2];
+                    for c in 0..W {
+                        let zz = if z + c < nz { z + c } else { z + c - nz };
+                        for b in 0..W {
+                            let yy = if y + b < ny { y + b } else { y + b - ny };
+                            velocity.prefetch(yy + ny * zz, x);
+                        }
                     }
                 }
+                assert!(
+                    grid.outside(K::KIND, p[2]).is_none(),
+                    "node outside the fluid: call check_inside first"
+                );
+                let s = stencil::<K, W>(&periods, p);
+                let [xs, ys, zs] = s.cells;
+                let [wx, wy, wz] = s.weights;
+                let mut acc = [0.0; 3];
+                for c in 0..W {
+                    for b in 0..W {
+                        let wyz = wy[b] * wz[c];
+                        let row = ys[b] + ny * zs[c];
+                        for a in 0..W {
+                            let w = wx[a] * wyz;
+                            let v = velocity.at(row, xs[a]);
+                            acc[0] += w * v[0];
+                            acc[1] += w * v[1];
+                            acc[2] += w * v[2];
+                        }
+                    }
+                }
+                *u = acc;
             }
-            *u = acc;
         });
 }
 
@@ -368,7 +514,7 @@ pub fn interpolate_starting_in(
     k: KernelKind,
     positions: &[[f64; 3]],
     rows: std::ops::Range<usize>,
-    velocity: impl Fn(usize, usize) -> [f64; 3] + Sync,
+    velocity: impl VelocityRows,
     out: &mut [[f64; 3]],
 ) -> Vec<usize> {
     let ny = grid.size[1];

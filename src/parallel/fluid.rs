@@ -320,7 +320,7 @@ impl<S: Storage> FluidSolver for DistributedFluid<S> {
             offset: HALO,
             field_ny: self.local.size()[1],
         };
-        self.local.force.clear();
+        self.local.force.clear_lazily();
         ibm::spread_window(
             buf,
             grid,
@@ -330,6 +330,7 @@ impl<S: Storage> FluidSolver for DistributedFluid<S> {
             &mut self.local.force,
             &window,
         );
+        self.local.force.settle();
     }
     /// Every node is interpolated by the rank holding the row where its stencil starts
     /// ([`FluidSolver::interpolate_own`]); the velocities are then gathered, so every rank has
@@ -366,7 +367,7 @@ impl<S: Storage> FluidSolver for DistributedFluid<S> {
     ) -> Vec<usize> {
         let [nx, ny, nz] = self.size;
         let rows = self.rows();
-        let need = k.stencil(0.25).width - 1;
+        let need = k.width() - 1;
         assert!(
             rows.len() >= need,
             "a slab of {} rows is thinner than the {k:?} kernel's reach ({need} rows)",

@@ -136,7 +136,7 @@ pub fn build(l: &Loaded, d: &Derived, base: &Path) -> Result<Coupled> {
     let world = crate::parallel::world();
     if let Some(comm) = &world {
         // Each slab must hold the rows a stencil reaches beyond its first one.
-        let reach = c.ibm.kernel.stencil(0.25).width - 1;
+        let reach = c.ibm.kernel.width() - 1;
         let thinnest = ny as usize / comm.size();
         if thinnest < reach {
             bail!(

@@ -50,8 +50,9 @@ pub trait FluidSolver: Send + Sync {
         forces: &[[f64; 3]],
     ) {
         let field = self.force_field();
-        field.clear();
+        field.clear_lazily();
         ibm::spread_with(buf, grid, k, positions, forces, field);
+        field.settle();
     }
     /// The velocity of the last step interpolated to `positions` ([`ibm::interpolate`] over
     /// [`Fluid::step_velocity`]).
@@ -143,13 +144,7 @@ impl<S: Storage> FluidSolver for Fluid<S> {
         positions: &[[f64; 3]],
         out: &mut [[f64; 3]],
     ) {
-        ibm::interpolate_rows(
-            grid,
-            k,
-            positions,
-            |row, x| self.step_velocity_in_row(row, x),
-            out,
-        )
+        ibm::interpolate_rows(grid, k, positions, crate::fluid::StepVelocity(self), out)
     }
 }
 
