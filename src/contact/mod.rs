@@ -265,13 +265,56 @@ impl CellList {
 /// list and its searches shrink to the few that do (the sphere excludes what the box of a
 /// diagonal neighbour would let in).
 fn candidates(pos: &[[f64; 3]], owner: &[u32], bx: &ContactBox, reach: f64) -> Vec<usize> {
+    candidates_in_blocks(pos, owner, bx, reach, BLOCK)
+}
+
+/// Nodes per block of the broad phase ([`candidates_in_blocks`]).
+const BLOCK: usize = 16;
+
+/// [`candidates`], testing blocks of up to `block` consecutive nodes of one capsule first: the
+/// same nodes for any block size.
+fn candidates_in_blocks(
+    pos: &[[f64; 3]],
+    owner: &[u32],
+    bx: &ContactBox,
+    reach: f64,
+    block: usize,
+) -> Vec<usize> {
     let count = owner.iter().map(|&o| o as usize + 1).max().unwrap_or(0);
+    // Blocks of up to `block` consecutive nodes of one capsule (a capsule's nodes are
+    // contiguous in every caller, but any order works), each with its bounding box, found in
+    // parallel: mesh nodes are numbered row by row of each icosahedron face, so a block is a
+    // strip a few Δx long, and one box test stands for the node tests of a whole block that
+    // faces no other capsule.
+    let mut runs = Vec::new();
+    let mut s = 0;
+    for i in 1..=owner.len() {
+        if i == owner.len() || owner[i] != owner[s] || i - s == block {
+            runs.push(s..i);
+            s = i;
+        }
+    }
+    let bounds: Vec<([f64; 3], [f64; 3])> = runs
+        .par_iter()
+        .with_min_len(64)
+        .map(|r| {
+            let mut b = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+            for p in &pos[r.clone()] {
+                for k in 0..3 {
+                    b.0[k] = b.0[k].min(p[k]);
+                    b.1[k] = b.1[k].max(p[k]);
+                }
+            }
+            b
+        })
+        .collect();
     let mut lo = vec![[f64::INFINITY; 3]; count];
     let mut hi = vec![[f64::NEG_INFINITY; 3]; count];
-    for (p, &o) in pos.iter().zip(owner) {
+    for (r, b) in runs.iter().zip(&bounds) {
+        let o = owner[r.start] as usize;
         for k in 0..3 {
-            lo[o as usize][k] = lo[o as usize][k].min(p[k]);
-            hi[o as usize][k] = hi[o as usize][k].max(p[k]);
+            lo[o][k] = lo[o][k].min(b.0[k]);
+            hi[o][k] = hi[o][k].max(b.1[k]);
         }
     }
     let centre: Vec<[f64; 3]> = (0..count)
@@ -280,38 +323,113 @@ fn candidates(pos: &[[f64; 3]], owner: &[u32], bx: &ContactBox, reach: f64) -> V
     let half: Vec<[f64; 3]> = (0..count)
         .map(|c| std::array::from_fn(|k| 0.5 * (hi[c][k] - lo[c][k])))
         .collect();
-    let mut radius2 = vec![0.0f64; count];
-    for (p, &o) in pos.iter().zip(owner) {
-        let c = &centre[o as usize];
-        let r2 = (p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2);
-        radius2[o as usize] = radius2[o as usize].max(r2);
-    }
-    let reach2: Vec<f64> = radius2
-        .iter()
-        .map(|r2| (r2.sqrt() + reach).powi(2))
+    let run_radius2: Vec<f64> = runs
+        .par_iter()
+        .with_min_len(64)
+        .map(|r| {
+            let c = &centre[owner[r.start] as usize];
+            pos[r.clone()]
+                .iter()
+                .map(|p| (p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2))
+                .fold(0.0, f64::max)
+        })
         .collect();
-    // Capsules whose boxes, grown by `reach`, overlap (O(N²) box tests: 10⁵ for 400 capsules).
-    let mut near: Vec<Vec<usize>> = vec![Vec::new(); count];
+    let mut radius2 = vec![0.0f64; count];
+    for (r, r2) in runs.iter().zip(&run_radius2) {
+        let o = owner[r.start] as usize;
+        radius2[o] = radius2[o].max(*r2);
+    }
+    let radius: Vec<f64> = radius2.iter().map(|r2| r2.sqrt()).collect();
+    let reach2: Vec<f64> = radius.iter().map(|r| (r + reach).powi(2)).collect();
+    // Capsules whose boxes, grown by `reach`, overlap (O(N²) box tests: 10⁵ for 400 capsules),
+    // each with the periodic image of the other that its nodes can meet: when two boxes and
+    // the reach span less than half the box along a periodic axis, the image nearest the
+    // capsule's centre is the only one any of its nodes can come within reach of, and the
+    // minimum image of a node's difference is that one (the same multiple of the box length,
+    // so the same bits as [`diff`]).
+    let image = |a: usize, b: usize| -> Option<[f64; 3]> {
+        let mut m = [0.0; 3];
+        for k in 0..3 {
+            if bx.periodic[k] {
+                if half[a][k] + half[b][k] + reach >= 0.5 * bx.length[k] * (1.0 - 1e-9) {
+                    return None;
+                }
+                m[k] = ((centre[a][k] - centre[b][k]) / bx.length[k]).round();
+            }
+        }
+        Some(m)
+    };
+    let mut near: Vec<Vec<(usize, Option<[f64; 3]>)>> = vec![Vec::new(); count];
     for a in 0..count {
         if lo[a][0] > hi[a][0] {
             continue; // no nodes
         }
         for b in a + 1..count {
             let d = diff(&centre[b], &centre[a], bx);
-            if (0..3).all(|k| d[k].abs() <= half[a][k] + half[b][k] + reach) {
-                near[a].push(b);
-                near[b].push(a);
+            // Boxes grown by the reach overlap, and so do the spheres (which hold the nodes).
+            let spheres = radius[a] + radius[b] + reach;
+            if (0..3).all(|k| d[k].abs() <= half[a][k] + half[b][k] + reach)
+                && d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= spheres * spheres
+            {
+                near[a].push((b, image(a, b)));
+                near[b].push((a, image(b, a)));
             }
         }
     }
-    (0..pos.len())
-        .into_par_iter()
-        .filter(|&i| {
-            near[owner[i] as usize].iter().any(|&b| {
-                let d = diff(&pos[i], &centre[b], bx);
-                (0..3).all(|k| d[k].abs() <= half[b][k] + reach)
-                    && d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= reach2[b]
-            })
+    // A node is a candidate if it lies within `reach` of the box and the sphere of a near
+    // capsule; a block is tested node by node only if its box does (which every such node's
+    // block does).
+    let shifted = |p: &[f64; 3], b: usize, m: &[f64; 3]| -> [f64; 3] {
+        let c = &centre[b];
+        let mut d = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
+        for k in 0..3 {
+            if bx.periodic[k] {
+                d[k] -= bx.length[k] * m[k];
+            }
+        }
+        d
+    };
+    let node_near = |i: usize, b: usize, m: &Option<[f64; 3]>| -> bool {
+        let d = match m {
+            Some(m) => shifted(&pos[i], b, m),
+            None => diff(&pos[i], &centre[b], bx),
+        };
+        (0..3).all(|k| d[k].abs() <= half[b][k] + reach)
+            && d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= reach2[b]
+    };
+    let block_near = |(blo, bhi): &([f64; 3], [f64; 3]), b: usize, m: &Option<[f64; 3]>| -> bool {
+        let Some(m) = m else { return true };
+        // The block's box relative to b's centre, and its distance from it.
+        let (l, h) = (shifted(blo, b, m), shifted(bhi, b, m));
+        let mut dist2 = 0.0;
+        for k in 0..3 {
+            let g = if l[k] > 0.0 {
+                l[k]
+            } else if h[k] < 0.0 {
+                -h[k]
+            } else {
+                0.0
+            };
+            if g > half[b][k] + reach {
+                return false;
+            }
+            dist2 += g * g;
+        }
+        // A margin for the rounding of the box corners against the nodes' own differences.
+        dist2 <= reach2[b] * (1.0 + 1e-12) + 1e-12
+    };
+    runs.par_iter()
+        .zip(bounds.par_iter())
+        .with_min_len(16)
+        .flat_map_iter(|(r, bounds)| {
+            // The near capsules this block comes within reach of; its nodes are tested
+            // against those only.
+            let facing: Vec<&(usize, Option<[f64; 3]>)> = near[owner[r.start] as usize]
+                .iter()
+                .filter(|(b, m)| block_near(bounds, *b, m))
+                .collect();
+            let r = if facing.is_empty() { 0..0 } else { r.clone() };
+            r.filter(move |&i| facing.iter().any(|(b, m)| node_near(i, *b, m)))
         })
         .collect()
 }
@@ -888,5 +1006,53 @@ mod tests {
             "broad phase kept {kept} of {}",
             pos.len()
         );
+    }
+
+    /// The block test of the broad phase is a shortcut only: blocks of any size keep exactly
+    /// the nodes that the node-by-node test keeps, here on spheres whose nodes are numbered in
+    /// latitude bands (so that blocks are compact and many are discarded whole), some across
+    /// the periodic boundary, and in a box too small for the fixed-image shortcut.
+    #[test]
+    fn blocks_of_any_size_keep_the_nodes_of_the_node_by_node_test() {
+        for (length, spheres) in [([16.0, 15.0, 12.0], 12u32), ([7.0, 6.0, 12.0], 3)] {
+            let bx = ContactBox {
+                length,
+                periodic: [true, true, false],
+                walls: Some((-0.5, length[2] - 0.5)),
+            };
+            let mut r = Rng(5);
+            let (mut pos, mut owner) = (Vec::new(), Vec::new());
+            for c in 0..spheres {
+                let centre = [
+                    r.next() * length[0] - 1.0,
+                    r.next() * length[1] + 0.5,
+                    2.5 + r.next() * (length[2] - 5.5),
+                ];
+                let mut pts: Vec<(f64, f64)> = (0..200)
+                    .map(|_| (r.next() * 2.0 - 1.0, r.next() * std::f64::consts::TAU))
+                    .collect();
+                pts.sort_by(|a, b| (a.0, a.1).partial_cmp(&(b.0, b.1)).unwrap());
+                for (u, v) in pts {
+                    let s = (1.0 - u * u).sqrt();
+                    pos.push([
+                        centre[0] + 2.5 * s * v.cos(),
+                        centre[1] + 2.5 * s * v.sin(),
+                        centre[2] + 2.5 * u,
+                    ]);
+                    owner.push(c);
+                }
+            }
+            let one = candidates_in_blocks(&pos, &owner, &bx, 1.0, 1);
+            assert!(
+                !one.is_empty() && one.len() < pos.len(),
+                "{} of {}",
+                one.len(),
+                pos.len()
+            );
+            for block in [2, 7, 16, 64] {
+                let got = candidates_in_blocks(&pos, &owner, &bx, 1.0, block);
+                assert_eq!(got, one, "box {length:?}, blocks of {block}");
+            }
+        }
     }
 }
