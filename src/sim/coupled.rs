@@ -14,6 +14,7 @@ use crate::ibm::{self, Grid, WallError};
 use crate::membrane::Capsules;
 use crate::parallel::capsules::{self as owned, Ownership};
 use crate::sim::FluidSolver;
+use rayon::prelude::*;
 use std::time::Instant;
 
 /// Accumulated wall time of each phase of the coupled step, in seconds.
@@ -220,31 +221,32 @@ impl Coupled {
     /// The total force of every node held: ((elastic + viscous) + contact) + external, the one
     /// order of the sum in serial and distributed steps.
     pub(crate) fn sum_forces(&mut self) {
-        for ((((f, e), v), k), c) in self
-            .forces
-            .iter_mut()
+        let node_force = &self.node_force;
+        self.forces
+            .par_iter_mut()
             .zip(self.capsules.elastic_forces())
             .zip(self.capsules.viscous_forces())
             .zip(&self.contact_forces)
             .zip(&self.owner)
-        {
-            let g = self.node_force[*c as usize];
-            *f = std::array::from_fn(|a| e[a] + v[a] + k[a] + g[a]);
-        }
+            .with_min_len(4096)
+            .for_each(|((((f, e), v), k), c)| {
+                let g = node_force[*c as usize];
+                *f = std::array::from_fn(|a| e[a] + v[a] + k[a] + g[a]);
+            });
     }
 
     /// Moves every node held by its interpolated velocity, x ← x + u Δt.
     pub(crate) fn move_nodes(&mut self) {
-        for (x, u) in self
-            .capsules
+        self.capsules
             .positions_mut()
-            .iter_mut()
+            .par_iter_mut()
             .zip(&self.velocities)
-        {
-            x[0] += u[0];
-            x[1] += u[1];
-            x[2] += u[2];
-        }
+            .with_min_len(4096)
+            .for_each(|(x, u)| {
+                x[0] += u[0];
+                x[1] += u[1];
+                x[2] += u[2];
+            });
     }
 
     /// Stresslets of capsule c about `centroid`, S = −Σ_i (x_i − x_c) ⊗ φ_i symmetrised
