@@ -621,10 +621,18 @@ mod tests {
     }
 
     /// The slab-parallel spreading against the plain node-by-node sum, and bitwise the same with
-    /// 1 and 3 threads, between walls and in periodic boxes (one thinner than a stencil).
+    /// 1 and 3 threads (which cut the lattice into slabs of different sizes), between walls and
+    /// in periodic boxes (one thinner than a stencil).
     #[test]
     fn parallel_spreading_matches_the_serial_sum_for_any_thread_count() {
-        for (size, periodic_z) in [([9, 7, 23], false), ([6, 5, 9], true), ([5, 4, 3], true)] {
+        // Slabs of 5 and 4 planes (1 and 3 threads) between walls, of 10 and 4 in the tall
+        // periodic box, one slab in the thin one.
+        for (size, periodic_z) in [
+            ([9, 7, 23], false),
+            ([6, 5, 9], true),
+            ([5, 4, 40], true),
+            ([5, 4, 3], true),
+        ] {
             let g = Grid { size, periodic_z };
             let mut pos = Vec::new();
             let mut frc = Vec::new();
