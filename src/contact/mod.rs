@@ -666,6 +666,43 @@ mod tests {
         (pos, owner)
     }
 
+    /// `count` compact "capsules": `per` nodes on a sphere of radius 2.5 each, about random
+    /// centres in a box of `length` (some across the periodic boundary in x, clear of the walls
+    /// in z), at random points, numbered at random or (`banded`) in latitude bands, so that
+    /// consecutive nodes lie close together as on a mesh.
+    fn spheres(
+        r: &mut Rng,
+        count: u32,
+        per: usize,
+        length: [f64; 3],
+        banded: bool,
+    ) -> (Vec<[f64; 3]>, Vec<u32>) {
+        let (mut pos, mut owner) = (Vec::new(), Vec::new());
+        for c in 0..count {
+            let centre = [
+                r.next() * length[0] - 1.0,
+                r.next() * length[1] + 0.5,
+                2.5 + r.next() * (length[2] - 5.5),
+            ];
+            let mut pts: Vec<(f64, f64)> = (0..per)
+                .map(|_| (r.next() * 2.0 - 1.0, r.next() * std::f64::consts::TAU))
+                .collect();
+            if banded {
+                pts.sort_by(|a, b| a.partial_cmp(b).unwrap());
+            }
+            for (u, v) in pts {
+                let s = (1.0 - u * u).sqrt();
+                pos.push([
+                    centre[0] + 2.5 * s * v.cos(),
+                    centre[1] + 2.5 * s * v.sin(),
+                    centre[2] + 2.5 * u,
+                ]);
+                owner.push(c);
+            }
+        }
+        (pos, owner)
+    }
+
     fn brute(pos: &[[f64; 3]], owner: &[u32], bx: &ContactBox, p: &ContactParams) -> Vec<[f64; 3]> {
         let mut out = vec![[0.0; 3]; pos.len()];
         for i in 0..pos.len() {
@@ -969,25 +1006,7 @@ mod tests {
             periodic: [true, true, false],
             walls: Some((-0.5, 11.5)),
         };
-        let mut r = Rng(11);
-        let (mut pos, mut owner) = (Vec::new(), Vec::new());
-        for c in 0..12u32 {
-            let centre = [
-                r.next() * 16.0 - 1.0,
-                r.next() * 15.0 + 0.5,
-                2.5 + r.next() * 6.5,
-            ];
-            for _ in 0..150 {
-                let (u, v) = (r.next() * 2.0 - 1.0, r.next() * std::f64::consts::TAU);
-                let s = (1.0 - u * u).sqrt();
-                pos.push([
-                    centre[0] + 2.5 * s * v.cos(),
-                    centre[1] + 2.5 * s * v.sin(),
-                    centre[2] + 2.5 * u,
-                ]);
-                owner.push(c);
-            }
-        }
+        let (pos, owner) = spheres(&mut Rng(11), 12, 150, bx.length, false);
         let mut f = vec![[0.0; 3]; pos.len()];
         let stats = contact_forces(&pos, &owner, &bx, &p, &mut f);
         let b = brute(&pos, &owner, &bx, &p);
@@ -1014,34 +1033,13 @@ mod tests {
     /// the periodic boundary, and in a box too small for the fixed-image shortcut.
     #[test]
     fn blocks_of_any_size_keep_the_nodes_of_the_node_by_node_test() {
-        for (length, spheres) in [([16.0, 15.0, 12.0], 12u32), ([7.0, 6.0, 12.0], 3)] {
+        for (length, count) in [([16.0, 15.0, 12.0], 12u32), ([7.0, 6.0, 12.0], 3)] {
             let bx = ContactBox {
                 length,
                 periodic: [true, true, false],
                 walls: Some((-0.5, length[2] - 0.5)),
             };
-            let mut r = Rng(5);
-            let (mut pos, mut owner) = (Vec::new(), Vec::new());
-            for c in 0..spheres {
-                let centre = [
-                    r.next() * length[0] - 1.0,
-                    r.next() * length[1] + 0.5,
-                    2.5 + r.next() * (length[2] - 5.5),
-                ];
-                let mut pts: Vec<(f64, f64)> = (0..200)
-                    .map(|_| (r.next() * 2.0 - 1.0, r.next() * std::f64::consts::TAU))
-                    .collect();
-                pts.sort_by(|a, b| (a.0, a.1).partial_cmp(&(b.0, b.1)).unwrap());
-                for (u, v) in pts {
-                    let s = (1.0 - u * u).sqrt();
-                    pos.push([
-                        centre[0] + 2.5 * s * v.cos(),
-                        centre[1] + 2.5 * s * v.sin(),
-                        centre[2] + 2.5 * u,
-                    ]);
-                    owner.push(c);
-                }
-            }
+            let (pos, owner) = spheres(&mut Rng(5), count, 200, length, true);
             let one = candidates_in_blocks(&pos, &owner, &bx, 1.0, 1);
             assert!(
                 !one.is_empty() && one.len() < pos.len(),

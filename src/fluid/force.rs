@@ -37,23 +37,28 @@ impl ForceField {
     }
 
     /// Adds `f` to the force density of cell `idx` (linear index x + nx (y + ny z)).
-    #[inline]
     pub fn add(&mut self, idx: usize, f: [f64; 3]) {
-        let row = idx / self.nx;
-        if !self.dirty[row] {
-            if self.stale[row] {
-                self.stale[row] = false;
-                let g = self.uniform.unwrap_or([0.0; 3]);
-                self.f[row * self.nx..(row + 1) * self.nx].fill(g);
-            }
-            self.dirty[row] = true;
-            self.active[row] = true;
-            self.touched.push(row);
+        let nx = self.nx;
+        let touched = {
+            let mut all = self.as_slab();
+            all.add(idx / nx, idx % nx, f);
+            all.touched
+        };
+        self.touched.extend(touched);
+    }
+
+    /// The whole field as one slab.
+    fn as_slab(&mut self) -> ForceSlab<'_> {
+        ForceSlab {
+            nx: self.nx,
+            row0: 0,
+            f: &mut self.f,
+            active: &mut self.active,
+            dirty: &mut self.dirty,
+            stale: &mut self.stale,
+            uniform: self.uniform.unwrap_or([0.0; 3]),
+            touched: Vec::new(),
         }
-        let c = &mut self.f[idx];
-        c[0] += f[0];
-        c[1] += f[1];
-        c[2] += f[2];
     }
 
     /// Force density at a cell.
@@ -176,6 +181,27 @@ impl ForceField {
     }
 }
 
+/// Asks the cache for the lines of cells `at` and `at + 1` of a field of 3-vectors (the bytes 0
+/// and 40 from the start of cell `at`: every pair of 24-byte cells lies in the lines of those
+/// two bytes); nothing beyond the end. Spreading and interpolation call it for the nodes
+/// ahead, whose stencil cells are scattered over a field no cache holds.
+#[inline(always)]
+pub fn prefetch_cells(cells: &[[f64; 3]], at: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(c) = cells.get(at) {
+        let p = c.as_ptr().cast::<i8>();
+        // SAFETY: a prefetch never faults, and byte 40 lies in cell at + 1 when it is there.
+        unsafe {
+            std::arch::x86_64::_mm_prefetch(p, std::arch::x86_64::_MM_HINT_T0);
+            if at + 1 < cells.len() {
+                std::arch::x86_64::_mm_prefetch(p.add(40), std::arch::x86_64::_MM_HINT_T0);
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (cells, at);
+}
+
 /// A run of whole rows of a [`ForceField`], lent to one task by [`ForceField::par_slabs`].
 pub struct ForceSlab<'a> {
     nx: usize,
@@ -204,21 +230,14 @@ impl ForceSlab<'_> {
     }
 
     /// Asks the cache for cell x of row `row` (if it is one of this slab's) and its
-    /// neighbour.
+    /// neighbour ([`prefetch_cells`]).
     #[inline(always)]
     pub fn prefetch(&self, row: usize, x: usize) {
-        #[cfg(target_arch = "x86_64")]
         if let Some(r) = row
             .checked_sub(self.row0)
             .filter(|&r| r < self.active.len())
         {
-            let at = (r * self.nx + x).min(self.f.len() - 1);
-            // SAFETY: a prefetch never faults; the address is inside the slab.
-            unsafe {
-                let p = self.f.as_ptr().add(at) as *const i8;
-                std::arch::x86_64::_mm_prefetch(p, std::arch::x86_64::_MM_HINT_T0);
-                std::arch::x86_64::_mm_prefetch(p.add(40), std::arch::x86_64::_MM_HINT_T0);
-            }
+            prefetch_cells(self.f, r * self.nx + x);
         }
     }
 

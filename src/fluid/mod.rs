@@ -225,15 +225,8 @@ impl<S: Storage> Fluid<S> {
     /// kept).
     #[inline(always)]
     pub fn prefetch_step_velocity(&self, row: usize, x: usize) {
-        #[cfg(target_arch = "x86_64")]
         if let Some(u) = &self.step_u {
-            let at = (row * self.nx + x).min(u.len() - 1);
-            // SAFETY: a prefetch never faults; the address is inside the array.
-            unsafe {
-                let p = u.as_ptr().add(at) as *const i8;
-                std::arch::x86_64::_mm_prefetch(p, std::arch::x86_64::_MM_HINT_T0);
-                std::arch::x86_64::_mm_prefetch(p.add(40), std::arch::x86_64::_MM_HINT_T0);
-            }
+            force::prefetch_cells(u, row * self.nx + x);
         }
     }
 

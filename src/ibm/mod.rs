@@ -13,6 +13,7 @@
 pub mod kernel;
 
 use crate::config::KernelKind;
+use crate::fluid::force::prefetch_cells;
 use crate::fluid::ForceField;
 use kernel::{Delta, Period};
 use rayon::prelude::*;
@@ -107,13 +108,11 @@ impl Grid {
     }
 }
 
+/// The wrapped first cell of a point's stencil along each axis (what the look-ahead asks the
+/// cache for, and where the spreading buckets a node).
 #[inline(always)]
-fn prefetch<T>(p: &T) {
-    #[cfg(target_arch = "x86_64")]
-    // SAFETY: a prefetch never faults.
-    unsafe {
-        std::arch::x86_64::_mm_prefetch(p as *const T as *const i8, std::arch::x86_64::_MM_HINT_T0)
-    }
+fn first_cells<K: Delta<W>, const W: usize>(periods: &[Period; 3], p: &[f64; 3]) -> [usize; 3] {
+    std::array::from_fn(|a| periods[a].wrap(K::first(p[a])))
 }
 
 /// The wrapped cells and the weights of the stencil of a point, per axis.
@@ -296,12 +295,12 @@ fn spread_k<K: Delta<W>, const W: usize>(
                 grid.outside(K::KIND, p[2]).is_none(),
                 "node outside the fluid: call check_inside first"
             );
-            let y = periods[1].wrap(K::first(p[1]));
+            let [_, y, z] = first_cells::<K, W>(&periods, p);
             // Rows y … y + W − 1 (wrapped) against y0 … y1 − 1.
             if !whole && !(0..W).any(|b| (y0..y1).contains(&((y + b) % ny))) {
                 return SKIP;
             }
-            (y + ny * periods[2].wrap(K::first(p[2]))) as u32
+            (y + ny * z) as u32
         })
         .collect_into_vec(row);
     // A counting sort by row, stable: node order within a row.
@@ -347,14 +346,11 @@ fn spread_k<K: Delta<W>, const W: usize>(
             let nodes = &order[start[plane * ny]..start[(plane + 1) * ny]];
             for (j, &n) in nodes.iter().enumerate() {
                 if let Some(&m) = nodes.get(j + 2 * LOOKAHEAD) {
-                    prefetch(&positions[m as usize]);
-                    prefetch(&forces[m as usize]);
+                    prefetch_cells(positions, m as usize);
+                    prefetch_cells(forces, m as usize);
                 }
                 if let Some(&m) = nodes.get(j + LOOKAHEAD) {
-                    let q = &positions[m as usize];
-                    let x = periods[0].wrap(K::first(q[0]));
-                    let y = periods[1].wrap(K::first(q[1]));
-                    let z = periods[2].wrap(K::first(q[2]));
+                    let [x, y, z] = first_cells::<K, W>(&periods, &positions[m as usize]);
                     for c in 0..W {
                         let zz = z + c;
                         if zz < z0 || zz >= z1 {
@@ -466,9 +462,7 @@ fn interpolate_k<K: Delta<W>, const W: usize>(
         .for_each(|(out, positions)| {
             for (j, (u, p)) in out.iter_mut().zip(positions).enumerate() {
                 if let Some(q) = positions.get(j + LOOKAHEAD) {
-                    let x = periods[0].wrap(K::first(q[0]));
-                    let y = periods[1].wrap(K::first(q[1]));
-                    let z = periods[2].wrap(K::first(q[2]));
+                    let [x, y, z] = first_cells::<K, W>(&periods, q);
                     // Only a hint: a wrong cell near a periodic edge costs nothing.
                     let nz = grid.size[2];
                     for c in 0..W {
