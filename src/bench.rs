@@ -212,7 +212,9 @@ pub fn bench_coupled(
     let owned_nodes = sys.capsules.num_nodes();
     sys.replicate();
     // On several ranks (mpirun) both are distributed: rank 0's times are reported.
-    let mut fluid = crate::sim::build_fluid_on(l, &d, crate::parallel::world())?;
+    // The same blocks as the coupled step.
+    let blocks = sys.fluid.blocks().map(|b| b.shape());
+    let mut fluid = crate::sim::build_fluid_in(l, &d, crate::parallel::world(), blocks)?;
     for _ in 0..3 {
         fluid.step();
     }
@@ -266,10 +268,12 @@ pub struct DistributedFluidBench {
     /// the step.
     pub halo_ms_per_step: f64,
     pub halo_fraction: f64,
-    /// Bytes rank 0 sends per step (two planes of 5 populations, in f64).
+    /// Bytes rank 0 sends per step (5 populations of each halo row and plane, in f64).
     pub halo_bytes_per_step: u64,
-    /// Rows (y) of rank 0's slab.
+    /// The blocks [b_x, b_y, b_z] and the rows (y) and planes (z) of rank 0's block.
+    pub blocks: [usize; 3],
     pub rows_per_rank: usize,
+    pub planes_per_rank: usize,
 }
 
 /// Times `steps` distributed fluid steps on the ranks of `comm` (the set-up of
@@ -278,6 +282,7 @@ pub fn bench_fluid_distributed<S: Storage>(
     comm: std::sync::Arc<dyn crate::parallel::Comm>,
     size: [usize; 3],
     steps: usize,
+    blocks: Option<[usize; 3]>,
 ) -> Result<DistributedFluidBench, String> {
     use crate::sim::FluidSolver;
     let uw = 1e-3;
@@ -286,7 +291,8 @@ pub fn bench_fluid_distributed<S: Storage>(
         bottom: [-uw, 0.0, 0.0],
         top: [uw, 0.0, 0.0],
     };
-    let mut fl = crate::parallel::DistributedFluid::<S>::new(comm.clone(), size, 1.0, boundary)?;
+    let mut fl =
+        crate::parallel::DistributedFluid::<S>::new(comm.clone(), size, 1.0, boundary, blocks)?;
     fl.init_couette(2.0 * uw / size[2] as f64);
     fl.force_field().set_uniform(Some([1e-9, 0.0, 0.0]));
     for _ in 0..4 {
@@ -315,6 +321,8 @@ pub fn bench_fluid_distributed<S: Storage>(
         halo_ms_per_step: halo_ms,
         halo_fraction: halo_ms / ms,
         halo_bytes_per_step: (b1 - b0) / steps as u64,
-        rows_per_rank: fl.rows().len(),
+        blocks: fl.blocks().shape(),
+        rows_per_rank: fl.block()[0].len(),
+        planes_per_rank: fl.block()[1].len(),
     })
 }

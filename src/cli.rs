@@ -153,6 +153,10 @@ pub enum Command {
         /// Overrides for --config, as for `run`.
         #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
         set: Vec<String>,
+        /// Distributed fluid bench only: the blocks BX,BY,BZ (BX = 1), as `domain.blocks`
+        /// (default: chosen automatically).
+        #[arg(long, value_parser = parse_size)]
+        blocks: Option<[usize; 3]>,
     },
 }
 
@@ -391,16 +395,17 @@ pub fn main() -> Result<()> {
             steps,
             threads,
             json,
+            blocks,
             ..
         } => {
             init_threads(threads)?;
             if let Some(comm) = crate::parallel::world() {
                 let r = match precision {
                     Precision::F64 => {
-                        crate::bench::bench_fluid_distributed::<f64>(comm, size, steps)
+                        crate::bench::bench_fluid_distributed::<f64>(comm, size, steps, blocks)
                     }
                     Precision::F32 => {
-                        crate::bench::bench_fluid_distributed::<f32>(comm, size, steps)
+                        crate::bench::bench_fluid_distributed::<f32>(comm, size, steps, blocks)
                     }
                 }
                 .map_err(anyhow::Error::msg)?;
@@ -411,11 +416,11 @@ pub fn main() -> Result<()> {
                     println!("{}", serde_json::to_string(&r)?);
                 } else {
                     println!(
-                        "distributed fluid step {}x{}x{} {} on {} ranks x {} threads ({} rows each): \
+                        "distributed fluid step {}x{}x{} {} on {} ranks x {} threads (blocks {:?} of {} rows x {} planes): \
                          {:.2} ms/step, {:.1} MLUPS; halo exchange {:.3} ms/step ({:.1} % of the step), \
                          {} B sent per rank and step",
                         r.size[0], r.size[1], r.size[2], r.precision, r.ranks, r.threads_per_rank,
-                        r.rows_per_rank, r.ms_per_step, r.mlups, r.halo_ms_per_step,
+                        r.blocks, r.rows_per_rank, r.planes_per_rank, r.ms_per_step, r.mlups, r.halo_ms_per_step,
                         100.0 * r.halo_fraction, r.halo_bytes_per_step
                     );
                 }

@@ -79,6 +79,11 @@ pub struct Domain {
     /// resume in either.
     #[serde(default = "default_streaming")]
     pub streaming: crate::fluid::Streaming,
+    /// Distributed runs only: how many blocks the lattice is cut into along x, y and z,
+    /// [1, b_y, b_z] with b_y · b_z the number of ranks (x is never split,
+    /// [`crate::parallel::Blocks`]). Default: the split with the fewest halo cells.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub blocks: Option<[usize; 3]>,
 }
 fn default_streaming() -> crate::fluid::Streaming {
     crate::fluid::Streaming::Aa

@@ -79,12 +79,13 @@ fn config_file() -> PathBuf {
 }
 
 #[test]
-fn runs_on_two_and_four_ranks_write_bitwise_the_serial_files() {
+fn runs_on_two_four_and_eight_ranks_write_bitwise_the_serial_files() {
     let cfg = config_file();
     let serial = fresh("serial");
     run(1, &cfg, &serial, &[]);
     let want = files(&serial);
-    for ranks in [2, 4] {
+    // On 8 ranks the automatic split of 20 × 12 × 10 is 4 x 2 blocks (walls on half the ranks).
+    for ranks in [2, 4, 8] {
         let dir = fresh(&format!("ranks-{ranks}"));
         run(ranks, &cfg, &dir, &[]);
         assert_same_as_serial(&want, &dir, SIZE, &format!("{ranks} ranks"));
@@ -167,15 +168,37 @@ fn suspension_runs_on_two_and_four_ranks_write_bitwise_the_serial_files() {
     }
 }
 
+/// The suspension in 2 x 2 blocks on 4 ranks: its capsules cross the corners of the blocks.
+#[test]
+fn a_suspension_in_two_by_two_blocks_writes_bitwise_the_serial_files() {
+    let cfg = root().join("suspension-blocks.toml");
+    let text = SUSPENSION.replacen("[domain]\n", "[domain]\nblocks = [1, 2, 2]\n", 1);
+    std::fs::write(&cfg, text).unwrap();
+    let serial = fresh("susp-blocks-serial");
+    run(1, &cfg, &serial, &[]);
+    drop_wall_clock(&serial);
+    let dir = fresh("susp-blocks-4");
+    run(4, &cfg, &dir, &[]);
+    drop_wall_clock(&dir);
+    assert_same_as_serial(&files(&serial), &dir, [24, 24, 24], "2 x 2 blocks");
+}
+
 #[test]
 fn slabs_thinner_than_the_kernel_reach_are_refused_with_what_fits() {
     let cfg = root().join("thin.toml");
     std::fs::write(&cfg, SUSPENSION).unwrap();
     let out = fresh("thin");
-    // 24 rows over 9 ranks: slabs of 2 rows, the 4-point kernel reaches 3.
+    // 24 rows in 9 y-slabs: slabs of 2 rows, the 4-point kernel reaches 3.
     let o = capsflow(
         9,
-        &["run", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()],
+        &[
+            "run",
+            cfg.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--set",
+            "domain.blocks=[1,9,1]",
+        ],
     );
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);

@@ -7,7 +7,7 @@
 mod common;
 
 use capsflow::config::{self, Precision};
-use capsflow::fluid::{Fluid, Storage};
+use capsflow::fluid::{Fluid, Storage, ZBoundary};
 use capsflow::parallel::{self, ThreadComm};
 use capsflow::sim::driver::{self, RunOptions};
 use capsflow::sim::{capsule_run, run_fluid_from, Outcome};
@@ -26,6 +26,14 @@ fn config(precision: &str) -> String {
          [flow]\nshear_rate = 2e-3\ninitial = \"rest\"\nbody_force = [0.0, 2e-6, 1e-7]\n\n\
          [run]\nsteps = 300\noutput_every = 50\nvtk_every = 150\ncheckpoint_every = 100\n"
     )
+}
+
+/// The configuration `text` with `domain.blocks` set (its `[domain]` table comes first).
+fn with_blocks(text: &str, blocks: Option<[usize; 3]>) -> String {
+    match blocks {
+        Some(b) => text.replacen("[domain]\n", &format!("[domain]\nblocks = {b:?}\n"), 1),
+        None => text.to_string(),
+    }
 }
 
 fn fresh(name: &str) -> PathBuf {
@@ -60,33 +68,43 @@ fn resume_on(ranks: usize, dir: &Path) -> Outcome {
 #[test]
 fn fluid_runs_on_two_three_and_four_ranks_write_bitwise_the_serial_files() {
     for precision in ["f64", "f32"] {
-        let text = config(precision);
-        let serial = fresh(&format!("serial-{precision}"));
-        assert_eq!(run_on(1, &text, &serial, None), Outcome::Finished);
-        let reference = files(&serial);
-        assert!(reference.contains_key("fluid.csv") && reference.len() > 5);
-        for ranks in [2, 3, 4] {
-            let dir = fresh(&format!("r{ranks}-{precision}"));
-            assert_eq!(run_on(ranks, &text, &dir, None), Outcome::Finished);
-            assert_same_as_serial(
-                &reference,
-                &dir,
-                SIZE,
-                &format!("{precision}, {ranks} ranks"),
-            );
-            let _ = std::fs::remove_dir_all(&dir);
+        // y-slabs, z-slabs (the walls on some ranks only) and 2 x 2 blocks. The serial run
+        // reads the same configuration (`domain.blocks` is ignored there) so that the
+        // resolved configuration and the checkpoints carry the same text.
+        for blocks in [None, Some([1, 1, 3]), Some([1, 2, 2])] {
+            let text = with_blocks(&config(precision), blocks);
+            let serial = fresh(&format!("serial-{blocks:?}-{precision}"));
+            assert_eq!(run_on(1, &text, &serial, None), Outcome::Finished);
+            let reference = files(&serial);
+            assert!(reference.contains_key("fluid.csv") && reference.len() > 5);
+            let ranks: &[usize] = match blocks {
+                None => &[2, 3, 4],
+                Some([_, by, bz]) => &[by * bz],
+            };
+            for &ranks in ranks {
+                let dir = fresh(&format!("r{ranks}-{blocks:?}-{precision}"));
+                assert_eq!(run_on(ranks, &text, &dir, None), Outcome::Finished);
+                assert_same_as_serial(
+                    &reference,
+                    &dir,
+                    SIZE,
+                    &format!("{precision}, {ranks} ranks, blocks {blocks:?}"),
+                );
+                let _ = std::fs::remove_dir_all(&dir);
+            }
+            let _ = std::fs::remove_dir_all(&serial);
         }
-        let _ = std::fs::remove_dir_all(&serial);
     }
 }
 
 #[test]
-fn a_run_checkpointed_on_two_ranks_resumes_on_one_and_on_four_to_the_same_files() {
+fn a_run_checkpointed_on_two_ranks_resumes_on_one_four_and_eight_to_the_same_files() {
     let text = config("f64");
     let whole = fresh("whole");
     run_on(1, &text, &whole, None);
     let reference = files(&whole);
-    for resume_ranks in [1, 4] {
+    // On 8 ranks the automatic split of 20 × 12 × 10 is 4 x 2 blocks.
+    for resume_ranks in [1, 4, 8] {
         let dir = fresh(&format!("stopped-{resume_ranks}"));
         let out = run_on(2, &text, &dir, Some(150));
         assert!(matches!(out, Outcome::Stopped { step: 150, .. }), "{out:?}");
@@ -103,7 +121,10 @@ fn a_run_checkpointed_on_two_ranks_resumes_on_one_and_on_four_to_the_same_files(
 
 #[test]
 fn a_lattice_too_thin_for_the_ranks_is_refused_with_what_fits() {
-    let text = config("f64").replace("[20, 12, 10]", "[20, 5, 10]");
+    let text = with_blocks(
+        &config("f64").replace("[20, 12, 10]", "[20, 5, 10]"),
+        Some([1, 3, 1]),
+    );
     let l = config::parse(&text, "test", &[]).unwrap();
     let dir = fresh("thin");
     let errs = ThreadComm::run(3, |_| {
@@ -113,17 +134,32 @@ fn a_lattice_too_thin_for_the_ranks_is_refused_with_what_fits() {
             .to_string()
     });
     for e in errs {
-        assert!(e.contains("at most 2 ranks"), "{e}");
+        assert!(e.contains("at most 2 ranks along y"), "{e}");
+    }
+    // 20 × 5 × 10 fits 3 ranks as z-slabs when asked for none; too many ranks for any split
+    // is an error saying how many fit.
+    let text = config("f64").replace("[20, 12, 10]", "[20, 3, 3]");
+    let l = config::parse(&text, "test", &[]).unwrap();
+    let errs = ThreadComm::run(2, |_| {
+        run_fluid_from(&l, &dir, None, &quiet(None))
+            .map(|_| ())
+            .unwrap_err()
+            .to_string()
+    });
+    for e in errs {
+        assert!(e.contains("cannot be split between 2 ranks"), "{e}");
+        assert!(e.contains("use at most 1 ranks"), "{e}");
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// 40 steps of the perturbed flow between walls with a uniform force: populations, mass,
-/// momentum, extremes and wall stresses on 2–6 ranks against the serial fluid, bit for bit.
-fn slabs_match_the_serial_lattice<S: Storage>(p: Precision) {
+/// 40 steps of the perturbed flow between walls (or periodic in z) with a uniform force:
+/// populations, mass, momentum, extremes and wall stresses on 2–6 ranks, in y-slabs, z-slabs
+/// and 2D blocks, against the serial fluid, bit for bit.
+fn slabs_match_the_serial_lattice<S: Storage>(p: Precision, boundary: ZBoundary) {
     let start = perturbed::<S>();
     let force = Some([1e-6, -2e-6, 0.0]);
-    let mut serial = Fluid::<S>::new(SIZE, 0.8, walls());
+    let mut serial = Fluid::<S>::new(SIZE, 0.8, boundary);
     serial.set_raw_populations(&start, 0).unwrap();
     serial.force.set_uniform(force);
     let mut want = Vec::new();
@@ -132,10 +168,22 @@ fn slabs_match_the_serial_lattice<S: Storage>(p: Precision) {
         want.push((serial.stats(), serial.wall_shear_stress()));
     }
     let want_pop = serial.export_populations();
-    for ranks in 2..=6 {
+    let splits = [
+        (2, None),
+        (3, None),
+        (4, None),
+        (5, None),
+        (6, None),
+        (2, Some([1, 1, 2])),
+        (4, Some([1, 1, 4])),
+        (4, Some([1, 2, 2])),
+        (6, Some([1, 3, 2])),
+        (6, Some([1, 2, 3])),
+    ];
+    for (ranks, blocks) in splits {
         let got = ThreadComm::run(ranks, |_| {
             let comm = parallel::world().expect("a group of several ranks");
-            let mut fl = parallel::distributed_fluid(comm, p, SIZE, 0.8, walls()).unwrap();
+            let mut fl = parallel::distributed_fluid(comm, p, SIZE, 0.8, boundary, blocks).unwrap();
             fl.import_populations(&start, 0).unwrap();
             fl.force_field().set_uniform(force);
             let mut obs = Vec::new();
@@ -161,24 +209,16 @@ fn slabs_match_the_serial_lattice<S: Storage>(p: Precision) {
                         )
                     )
                 };
-                assert_eq!(
-                    bits(&a.0),
-                    bits(&b.0),
-                    "{ranks} ranks, rank {rank}, step {step}"
-                );
-                assert_eq!(
-                    a.1 .0.to_bits(),
-                    b.1 .0.to_bits(),
-                    "{ranks} ranks, top wall"
-                );
-                assert_eq!(
-                    a.1 .1.to_bits(),
-                    b.1 .1.to_bits(),
-                    "{ranks} ranks, bottom wall"
-                );
+                let what = format!("{boundary:?}, {ranks} ranks, blocks {blocks:?}, rank {rank}");
+                assert_eq!(bits(&a.0), bits(&b.0), "{what}, step {step}");
+                assert_eq!(a.1 .0.to_bits(), b.1 .0.to_bits(), "{what}, top wall");
+                assert_eq!(a.1 .1.to_bits(), b.1 .1.to_bits(), "{what}, bottom wall");
             }
             if rank == 0 {
-                assert!(pop == want_pop, "{ranks} ranks: populations differ");
+                assert!(
+                    pop == want_pop,
+                    "{boundary:?}, {ranks} ranks, blocks {blocks:?}: populations differ"
+                );
             } else {
                 assert!(pop.is_empty(), "only rank 0 gathers the populations");
             }
@@ -187,9 +227,10 @@ fn slabs_match_the_serial_lattice<S: Storage>(p: Precision) {
 }
 
 #[test]
-fn slabs_step_bitwise_like_the_serial_lattice_in_f64_and_f32() {
-    slabs_match_the_serial_lattice::<f64>(Precision::F64);
-    slabs_match_the_serial_lattice::<f32>(Precision::F32);
+fn blocks_step_bitwise_like_the_serial_lattice_in_f64_and_f32() {
+    slabs_match_the_serial_lattice::<f64>(Precision::F64, walls());
+    slabs_match_the_serial_lattice::<f32>(Precision::F32, walls());
+    slabs_match_the_serial_lattice::<f64>(Precision::F64, ZBoundary::Periodic);
 }
 
 #[test]
@@ -251,23 +292,35 @@ fn steady(mut f: BTreeMap<String, Vec<u8>>) -> BTreeMap<String, Vec<u8>> {
 }
 
 #[test]
-fn suspension_runs_on_two_and_three_ranks_write_bitwise_the_serial_files() {
-    for kernel in ["two_point", "peskin4"] {
-        let text = format!("{SUSPENSION}[ibm]\nkernel = \"{kernel}\"\n");
-        let l = config::parse(&text, "test", &[]).unwrap();
-        let run = |ranks: usize, dir: &Path| {
-            ThreadComm::run(ranks, |_| {
-                capsule_run::run_capsules_from(&l, dir, Path::new("."), None, &quiet(None))
-                    .expect("capsule run")
-            });
-            steady(files(dir))
-        };
-        let serial = fresh(&format!("caps-serial-{kernel}"));
-        let want = run(1, &serial);
+fn suspension_runs_in_slabs_and_blocks_write_bitwise_the_serial_files() {
+    let run = |text: &str, ranks: usize, dir: &Path| {
+        let l = config::parse(text, "test", &[]).unwrap();
+        ThreadComm::run(ranks, |_| {
+            capsule_run::run_capsules_from(&l, dir, Path::new("."), None, &quiet(None))
+                .expect("capsule run")
+        });
+        steady(files(dir))
+    };
+    // y-slabs with both kernels; z-slabs (walls on some ranks only) and 2 x 2 blocks, whose
+    // corner the contact, the ghosts and the velocity halo cross, with the wider one.
+    type Case = (&'static str, Option<[usize; 3]>, &'static [usize]);
+    let cases: [Case; 4] = [
+        ("two_point", None, &[2, 3]),
+        ("peskin4", None, &[2, 3]),
+        ("peskin4", Some([1, 1, 3]), &[3]),
+        ("peskin4", Some([1, 2, 2]), &[4]),
+    ];
+    for (kernel, blocks, ranks) in cases {
+        let text = with_blocks(
+            &format!("{SUSPENSION}[ibm]\nkernel = \"{kernel}\"\n"),
+            blocks,
+        );
+        let serial = fresh(&format!("caps-serial-{kernel}-{blocks:?}"));
+        let want = run(&text, 1, &serial);
         assert!(want.contains_key("capsules.csv") && want.contains_key("summary.json"));
-        for ranks in [2, 3] {
-            let dir = fresh(&format!("caps-{ranks}-{kernel}"));
-            run(ranks, &dir);
+        for &ranks in ranks {
+            let dir = fresh(&format!("caps-{ranks}-{blocks:?}-{kernel}"));
+            run(&text, ranks, &dir);
             // The comparison reads the files again: normalise summary.json in place.
             let s = steady(files(&dir));
             std::fs::write(dir.join("summary.json"), &s["summary.json"]).unwrap();
@@ -275,7 +328,7 @@ fn suspension_runs_on_two_and_three_ranks_write_bitwise_the_serial_files() {
                 &want,
                 &dir,
                 [24, 24, 24],
-                &format!("{kernel}, {ranks} ranks"),
+                &format!("{kernel}, {ranks} ranks, blocks {blocks:?}"),
             );
             let _ = std::fs::remove_dir_all(&dir);
         }
@@ -310,10 +363,14 @@ checkpoint_every = 1.0
 "#;
     let l = config::parse(text, "test", &[]).unwrap();
     let mut last = Vec::new();
-    for ranks in [1, 2, 3] {
+    // On 4 ranks as 2 x 2 blocks it also straddles the z boundary (z = 12) and so all four
+    // blocks at their common corner.
+    let in_blocks = config::parse(&with_blocks(text, Some([1, 2, 2])), "test", &[]).unwrap();
+    for ranks in [1, 2, 3, 4] {
         let dir = fresh(&format!("straddle-{ranks}"));
+        let l = if ranks == 4 { &in_blocks } else { &l };
         ThreadComm::run(ranks, |_| {
-            capsule_run::run_capsules_from(&l, &dir, Path::new("."), None, &quiet(None))
+            capsule_run::run_capsules_from(l, &dir, Path::new("."), None, &quiet(None))
                 .expect("capsule run")
         });
         let (_, ck) = driver::find_checkpoint(&dir).unwrap();
@@ -360,11 +417,12 @@ checkpoint_every = 1.0
 
 /// Three capsules on 1–4 thread ranks: A and B pushed against each other across the boundary
 /// between the slabs of y < 12 and y ≥ 12, C pushed along −y across the periodic boundary (the
-/// last rank / rank 0 boundary). Each rank must hold exactly the capsules whose centroid lies
-/// in its slab, C must migrate, A and B must touch, and the gathered state must be bitwise the
-/// serial one every 40 steps.
+/// last rank / rank 0 boundary), and, in z-slabs and 2 x 2 blocks, down across z = 12 too (A
+/// and B then touch at the corner of four blocks). Each rank must hold exactly the capsules
+/// whose centroid lies in its block, C must migrate, A and B must touch, and the gathered state
+/// must be bitwise the serial one every 40 steps.
 #[test]
-fn capsules_are_owned_by_the_rank_of_their_centroid_migrate_and_touch_across_slabs() {
+fn capsules_are_owned_by_the_rank_of_their_centroid_migrate_and_touch_across_blocks() {
     let text = r#"
 [domain]
 size = [24, 24, 24]
@@ -381,8 +439,6 @@ centres = [[8.0, 7.6, 12.0], [8.0, 16.6, 12.0], [18.5, 1.5, 12.0]]
 steps = 240
 output_every = 240
 "#;
-    let l = config::parse(text, "test", &[]).unwrap();
-    let d = capsflow::units::Derived::from_config(&l.config);
     type Snap = (
         Vec<[f64; 3]>,
         Vec<[f64; 3]>,
@@ -391,11 +447,21 @@ output_every = 240
         Vec<f64>,
         usize,
     );
-    let run = |ranks: usize| {
+    let run = |ranks: usize, blocks: Option<[usize; 3]>| {
+        // C also goes down across z = 12 when z is split: from z = 12.6 to below 12.
+        let (text, cz) = match blocks {
+            Some(_) => (
+                text.replace("[18.5, 1.5, 12.0]", "[18.5, 1.5, 12.6]"),
+                -6e-4,
+            ),
+            None => (text.to_string(), 0.0),
+        };
+        let l = config::parse(&with_blocks(&text, blocks), "test", &[]).unwrap();
+        let d = capsflow::units::Derived::from_config(&l.config);
         ThreadComm::run(ranks, |rank| {
             let mut sys = capsule_run::build(&l, &d, Path::new(".")).unwrap();
-            sys.node_force = vec![[0.0, 4e-4, 0.0], [0.0, -4e-4, 0.0], [0.0, -6e-4, 0.0]];
-            let slabs = parallel::YSlabs::new(24, ranks).unwrap();
+            sys.node_force = vec![[0.0, 4e-4, 0.0], [0.0, -4e-4, 0.0], [0.0, -6e-4, cz]];
+            let split = sys.fluid.blocks();
             let (mut held, mut snaps) = (Vec::new(), Vec::<Snap>::new());
             let mut wrong = Vec::new();
             for step in 1..=240 {
@@ -403,13 +469,17 @@ output_every = 240
                 let ids = sys.held();
                 for (c, &id) in ids.iter().enumerate() {
                     let x = &sys.capsules.positions()[sys.capsules.node_range(c)];
-                    let cy = x.iter().map(|p| p[1]).sum::<f64>() / x.len() as f64;
+                    let n = x.len() as f64;
+                    let cy = x.iter().map(|p| p[1]).sum::<f64>() / n;
+                    let cz = x.iter().map(|p| p[2]).sum::<f64>() / n;
                     let row = (cy.rem_euclid(24.0).floor() as usize).min(23);
+                    let plane = cz.floor().clamp(0.0, 23.0) as usize;
+                    let owner = split.as_ref().map_or(0, |b| b.owner(row, plane));
                     // Collected, not asserted here: a panicking rank would leave the others
                     // waiting in the next exchange.
-                    if slabs.owner(row) != rank {
+                    if owner != rank {
                         wrong.push(format!(
-                            "step {step}: capsule {id} (cy {cy}) on rank {rank}"
+                            "step {step}: capsule {id} (cy {cy}, cz {cz}) on rank {rank}"
                         ));
                     }
                 }
@@ -426,41 +496,65 @@ output_every = 240
                     ));
                 }
             }
-            (held, snaps, wrong)
+            (held, snaps, wrong, split.map(|b| b.shape()))
         })
     };
-    let serial = run(1).remove(0).1;
-    assert!(
-        serial.iter().any(|s| s.5 > 0),
-        "A and B never touched: the test does not test contact across slabs"
-    );
-    for ranks in [2, 3, 4] {
-        let out = run(ranks);
-        let wrong: Vec<&String> = out.iter().flat_map(|o| &o.2).collect();
-        assert!(wrong.is_empty(), "{ranks} ranks: {wrong:?}");
-        for step in 0..240 {
-            let mut all: Vec<usize> = out.iter().flat_map(|(h, _, _)| h[step].clone()).collect();
-            all.sort_unstable();
-            assert_eq!(
-                all,
-                vec![0, 1, 2],
-                "{ranks} ranks, step {}: held once each",
-                step + 1
-            );
-        }
-        // C starts on rank 0 and crosses y = 0 onto the last rank.
-        let (first, last) = (&out[0].0[0], &out[ranks - 1].0[239]);
+    for blocks in [None, Some([1, 1, 2]), Some([1, 2, 2])] {
+        let serial = run(1, blocks).remove(0).1;
         assert!(
-            first.contains(&2) && last.contains(&2),
-            "{ranks} ranks: capsule C did not migrate ({first:?} … {last:?})"
+            serial.iter().any(|s| s.5 > 0),
+            "A and B never touched: the test does not test contact across blocks"
         );
-        for (rank, (_, snaps, _)) in out.iter().enumerate() {
-            for (k, (a, b)) in serial.iter().zip(snaps).enumerate() {
-                assert!(
-                    a == b,
-                    "{ranks} ranks, rank {rank}: state at step {} differs from the serial run",
-                    40 * (k + 1)
+        let ranks: &[usize] = match blocks {
+            None => &[2, 3, 4],
+            Some([_, by, bz]) => &[by * bz],
+        };
+        for &ranks in ranks {
+            let out = run(ranks, blocks);
+            let what = format!("{ranks} ranks, blocks {:?}", out[0].3);
+            let wrong: Vec<&String> = out.iter().flat_map(|o| &o.2).collect();
+            assert!(wrong.is_empty(), "{what}: {wrong:?}");
+            for step in 0..240 {
+                let mut all: Vec<usize> = out.iter().flat_map(|o| o.0[step].clone()).collect();
+                all.sort_unstable();
+                assert_eq!(
+                    all,
+                    vec![0, 1, 2],
+                    "{what}, step {}: held once each",
+                    step + 1
                 );
+            }
+            // C starts on rank 0 (y-slabs) and ends on the last; in blocks it changes rank
+            // twice, across y = 0 and across z = 12.
+            let holders: std::collections::BTreeSet<usize> = (0..240)
+                .flat_map(|step| {
+                    out.iter()
+                        .enumerate()
+                        .filter(move |(_, o)| o.0[step].contains(&2))
+                })
+                .map(|(r, _)| r)
+                .collect();
+            let (first, last) = (&out[0].0[0], &out[ranks - 1].0[239]);
+            if blocks.is_none() {
+                assert!(
+                    first.contains(&2) && last.contains(&2),
+                    "{what}: capsule C did not migrate ({first:?} … {last:?})"
+                );
+            } else {
+                let expect = if ranks > 2 { 3 } else { 2 };
+                assert!(
+                    holders.len() >= expect,
+                    "{what}: C held by ranks {holders:?} only"
+                );
+            }
+            for (rank, o) in out.iter().enumerate() {
+                for (k, (a, b)) in serial.iter().zip(&o.1).enumerate() {
+                    assert!(
+                        a == b,
+                        "{what}, rank {rank}: state at step {} differs from the serial run",
+                        40 * (k + 1)
+                    );
+                }
             }
         }
     }

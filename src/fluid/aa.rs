@@ -53,7 +53,7 @@
 //! were just read: 2·19 values per cell, no write-allocate and no streaming stores needed, and
 //! only 19 memory streams (two lattices: 19 read + 19 write streams).
 
-use super::{copy_row, gather_shifted, wrap_x, Fluid, Storage, ZBoundary};
+use super::{copy_row, gather_shifted, wrap_x, Fluid, Storage};
 use crate::lattice::{C, OPP, Q};
 
 impl<S: Storage> Fluid<S> {
@@ -64,8 +64,7 @@ impl<S: Storage> Fluid<S> {
         let (nx, ny, nz, pitch) = (self.nx, self.ny, self.nz, self.pitch);
         if self.swapped {
             let zt = z as isize + C[k][2] as isize;
-            let through_wall =
-                matches!(self.boundary, ZBoundary::Walls { .. }) && (zt < 0 || zt >= nz as isize);
+            let through_wall = self.wall_of(zt).is_some();
             if !through_wall {
                 let xt = wrap_x(x, -C[k][0], nx);
                 let yt = wrap_x(y, -C[k][1], ny);
@@ -84,8 +83,7 @@ impl<S: Storage> Fluid<S> {
         for k in 0..Q {
             let out = &mut buf[k * nx..(k + 1) * nx];
             let zt = z as isize + C[k][2] as isize;
-            let through_wall =
-                matches!(self.boundary, ZBoundary::Walls { .. }) && (zt < 0 || zt >= nz as isize);
+            let through_wall = self.wall_of(zt).is_some();
             if !self.swapped || through_wall {
                 let start = k * self.stride + pitch * (y + ny * z);
                 copy_row(out, &self.f[start..start + nx]);

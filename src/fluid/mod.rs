@@ -104,6 +104,10 @@ pub struct Fluid<S: Storage> {
     tau: f64,
     omega: f64,
     boundary: ZBoundary,
+    /// The wall velocity at the bottom (z = −½) and top (z = Nz − ½) sides, `None` where that
+    /// side is periodic: both for [`ZBoundary::Periodic`], one or both for a block of a
+    /// distributed run whose side faces a halo ([`Self::open_z_sides`]).
+    walls: [Option<[f64; 3]>; 2],
     streaming: Streaming,
     /// AA only: the populations are in the swapped layout (after an odd number of AA steps
     /// since the last canonical state, [`aa`]); always false for two lattices.
@@ -179,6 +183,10 @@ impl<S: Storage> Fluid<S> {
             tau,
             omega: 1.0 / tau,
             boundary,
+            walls: match boundary {
+                ZBoundary::Walls { bottom, top } => [Some(bottom), Some(top)],
+                ZBoundary::Periodic => [None, None],
+            },
             streaming,
             swapped: false,
             f: AlignedBuf::new(Q * stride),
@@ -248,6 +256,19 @@ impl<S: Storage> Fluid<S> {
     }
     pub fn boundary(&self) -> ZBoundary {
         self.boundary
+    }
+
+    /// Makes the bottom and/or top side periodic within this lattice, for a block of a
+    /// distributed run whose plane beyond that side is a halo filled by a neighbour before
+    /// each step ([`crate::parallel`]): the halo plane itself is then computed from wrapped
+    /// data and never read before the next exchange overwrites it.
+    pub fn open_z_sides(&mut self, bottom: bool, top: bool) {
+        if bottom {
+            self.walls[0] = None;
+        }
+        if top {
+            self.walls[1] = None;
+        }
     }
     pub fn streaming(&self) -> Streaming {
         self.streaming
@@ -478,7 +499,7 @@ impl<S: Storage> Fluid<S> {
 
     /// Does plane z have links through a wall?
     fn plane_touches_wall(&self, z: usize) -> bool {
-        matches!(self.boundary, ZBoundary::Walls { .. }) && (z == 0 || z + 1 == self.nz)
+        (z == 0 && self.walls[0].is_some()) || (z + 1 == self.nz && self.walls[1].is_some())
     }
 
     /// The fused kernel for a row without wall links: LANES cells at a time, the 19 arriving
@@ -740,10 +761,12 @@ impl<S: Storage> Fluid<S> {
     /// The wall a link to plane `zs` crosses (its velocity), if plane `zs` is beyond one.
     #[inline]
     fn wall_of(&self, zs: isize) -> Option<[f64; 3]> {
-        match self.boundary {
-            ZBoundary::Walls { bottom, .. } if zs < 0 => Some(bottom),
-            ZBoundary::Walls { top, .. } if zs >= self.nz as isize => Some(top),
-            _ => None,
+        if zs < 0 {
+            self.walls[0]
+        } else if zs >= self.nz as isize {
+            self.walls[1]
+        } else {
+            None
         }
     }
 
@@ -833,18 +856,22 @@ impl<S: Storage> Fluid<S> {
         (rho, u)
     }
 
-    /// Density and velocity of the cells of rows y ∈ `ys` (every z), in the order (z, y, x):
-    /// a y-slab of [`Self::fields`].
-    pub fn fields_of_rows(&self, ys: std::ops::Range<usize>) -> (Vec<f64>, Vec<[f64; 3]>) {
+    /// Density and velocity of the cells of rows y ∈ `ys` of planes z ∈ `zs`, in the order
+    /// (z, y, x): a block of [`Self::fields`].
+    pub fn fields_of_rows(
+        &self,
+        ys: std::ops::Range<usize>,
+        zs: std::ops::Range<usize>,
+    ) -> (Vec<f64>, Vec<[f64; 3]>) {
         let (nx, h) = (self.nx, ys.len());
-        let mut rho = vec![0.0; nx * h * self.nz];
-        let mut u = vec![[0.0; 3]; nx * h * self.nz];
+        let mut rho = vec![0.0; nx * h * zs.len()];
+        let mut u = vec![[0.0; 3]; nx * h * zs.len()];
         let mut buf = vec![0.0; Q * nx];
-        for z in 0..self.nz {
+        for (kz, z) in zs.enumerate() {
             for (k, y) in ys.clone().enumerate() {
                 self.canonical_row(y, z, &mut buf);
                 let idx0 = self.index(0, y, z);
-                let o = nx * (k + h * z);
+                let o = nx * (k + h * kz);
                 for x in 0..nx {
                     let f: [f64; Q] = std::array::from_fn(|d| buf[d * nx + x]);
                     (rho[o + x], u[o + x]) = self.density_velocity_of(idx0 + x, &f);
@@ -854,55 +881,72 @@ impl<S: Storage> Fluid<S> {
         (rho, u)
     }
 
-    /// Appends the stored populations of directions `dirs` in rows y (every z) to `out`, in
-    /// the order (direction, z, x): what a neighbour in y pulls from this plane. Two lattices
-    /// only (the AA pattern's swapped layout keeps them elsewhere).
-    pub fn y_plane_out(&self, y: usize, dirs: &[usize], out: &mut Vec<f64>) {
+    /// Appends the stored populations of directions `dirs` of rows y ∈ `ys` of planes z ∈ `zs`
+    /// to `out`, in the order (direction, z, y, x): what a neighbouring block pulls from its
+    /// edge ([`crate::parallel`]). Two lattices only (the AA pattern's swapped layout keeps them
+    /// elsewhere).
+    pub fn pack(
+        &self,
+        ys: std::ops::Range<usize>,
+        zs: std::ops::Range<usize>,
+        dirs: &[usize],
+        out: &mut Vec<f64>,
+    ) {
         assert!(
             !self.swapped,
-            "y_plane_out: the lattice is in the AA swapped layout"
+            "pack: the lattice is in the AA swapped layout"
         );
         for &i in dirs {
-            for z in 0..self.nz {
-                let start = i * self.stride + self.pitch * (y + self.ny * z);
-                out.extend(self.f[start..start + self.nx].iter().map(|v| v.load()));
-            }
-        }
-    }
-
-    /// Overwrites directions `dirs` of rows y with values laid out as [`Self::y_plane_out`]
-    /// writes them (exact: they came from the same storage precision).
-    pub fn y_plane_in(&mut self, y: usize, dirs: &[usize], data: &[f64]) {
-        assert!(
-            !self.swapped,
-            "y_plane_in: the lattice is in the AA swapped layout"
-        );
-        assert_eq!(
-            data.len(),
-            dirs.len() * self.nz * self.nx,
-            "y_plane_in: wrong length"
-        );
-        let mut chunks = data.chunks_exact(self.nx);
-        for &i in dirs {
-            for z in 0..self.nz {
-                let start = i * self.stride + self.pitch * (y + self.ny * z);
-                let src = chunks.next().expect("length checked");
-                for (d, v) in self.f[start..start + self.nx].iter_mut().zip(src) {
-                    *d = S::store(*v);
+            for z in zs.clone() {
+                for y in ys.clone() {
+                    let start = i * self.stride + self.pitch * (y + self.ny * z);
+                    out.extend(self.f[start..start + self.nx].iter().map(|v| v.load()));
                 }
             }
         }
     }
 
-    /// The stored populations of rows y ∈ `ys` (every z) as little-endian bytes in the
-    /// storage precision, in the order (direction, z, y, x): a y-slab of
+    /// Overwrites directions `dirs` of rows `ys` of planes `zs` with values laid out as
+    /// [`Self::pack`] writes them (exact: they came from the same storage precision).
+    pub fn unpack(
+        &mut self,
+        ys: std::ops::Range<usize>,
+        zs: std::ops::Range<usize>,
+        dirs: &[usize],
+        data: &[f64],
+    ) {
+        assert!(
+            !self.swapped,
+            "unpack: the lattice is in the AA swapped layout"
+        );
+        assert_eq!(
+            data.len(),
+            dirs.len() * zs.len() * ys.len() * self.nx,
+            "unpack: wrong length"
+        );
+        let mut chunks = data.chunks_exact(self.nx);
+        for &i in dirs {
+            for z in zs.clone() {
+                for y in ys.clone() {
+                    let start = i * self.stride + self.pitch * (y + self.ny * z);
+                    let src = chunks.next().expect("length checked");
+                    for (d, v) in self.f[start..start + self.nx].iter_mut().zip(src) {
+                        *d = S::store(*v);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The stored populations of rows y ∈ `ys` of planes z ∈ `zs` as little-endian bytes in
+    /// the storage precision, in the order (direction, z, y, x): a block of
     /// [`Self::export_populations`], in canonical form.
-    pub fn export_rows(&self, ys: std::ops::Range<usize>) -> Vec<u8> {
+    pub fn export_rows(&self, ys: std::ops::Range<usize>, zs: std::ops::Range<usize>) -> Vec<u8> {
         let nx = self.nx;
-        let mut out = Vec::with_capacity(Q * nx * ys.len() * self.nz * S::BYTES);
+        let mut out = Vec::with_capacity(Q * nx * ys.len() * zs.len() * S::BYTES);
         let mut buf = vec![0.0; Q * nx];
         let mut per_dir: Vec<Vec<u8>> = vec![Vec::new(); Q];
-        for z in 0..self.nz {
+        for z in zs {
             for y in ys.clone() {
                 self.canonical_row(y, z, &mut buf);
                 for (i, r) in per_dir.iter_mut().enumerate() {
@@ -918,14 +962,20 @@ impl<S: Storage> Fluid<S> {
         out
     }
 
-    /// Restores rows y ∈ `ys` from bytes laid out as [`Self::export_rows`] writes them; the
-    /// lattice must be in the canonical layout (two lattices, or AA after an even step).
-    pub fn import_rows(&mut self, ys: std::ops::Range<usize>, bytes: &[u8]) -> Result<(), String> {
+    /// Restores rows y ∈ `ys` of planes z ∈ `zs` from bytes laid out as [`Self::export_rows`]
+    /// writes them; the lattice must be in the canonical layout (two lattices, or AA after an
+    /// even step).
+    pub fn import_rows(
+        &mut self,
+        ys: std::ops::Range<usize>,
+        zs: std::ops::Range<usize>,
+        bytes: &[u8],
+    ) -> Result<(), String> {
         if self.swapped {
             return Err("import_rows: the lattice is in the AA swapped layout".into());
         }
         let (nx, h) = (self.nx, ys.len());
-        let expected = Q * nx * h * self.nz * S::BYTES;
+        let expected = Q * nx * h * zs.len() * S::BYTES;
         if bytes.len() != expected {
             return Err(format!(
                 "population slab has {} bytes, expected {expected}",
@@ -934,7 +984,7 @@ impl<S: Storage> Fluid<S> {
         }
         let mut chunks = bytes.chunks_exact(nx * S::BYTES);
         for i in 0..Q {
-            for z in 0..self.nz {
+            for z in zs.clone() {
                 for y in ys.clone() {
                     let start = i * self.stride + self.pitch * (y + self.ny * z);
                     let src = chunks.next().expect("length checked");

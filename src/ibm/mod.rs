@@ -214,18 +214,23 @@ pub fn spread_with(
         rows: 0..grid.size[1],
         offset: 0,
         field_ny: grid.size[1],
+        planes: 0..grid.size[2],
+        plane_offset: 0,
     };
     spread_window(buf, grid, k, positions, forces, field, &window)
 }
 
-/// The lattice rows y ∈ `rows` that a force field holds, at y − rows.start + `offset` of its
-/// `field_ny` rows per plane: the whole lattice, or the y-slab of one rank of a distributed
-/// run ([`crate::parallel`]), whose field has halo rows around the slab.
+/// The lattice rows y ∈ `rows` of planes z ∈ `planes` that a force field holds, row y of
+/// plane z at local row (y − rows.start + `offset`) + `field_ny` (z − planes.start +
+/// `plane_offset`): the whole lattice, or the block of one rank of a distributed run
+/// ([`crate::parallel`]), whose field has halo rows and planes around the block.
 #[derive(Clone, Debug)]
 pub struct RowWindow {
     pub rows: std::ops::Range<usize>,
     pub offset: usize,
     pub field_ny: usize,
+    pub planes: std::ops::Range<usize>,
+    pub plane_offset: usize,
 }
 
 /// [`spread_with`] onto the rows of `window` only (contributions to other rows are skipped).
@@ -276,11 +281,14 @@ fn spread_k<K: Delta<W>, const W: usize>(
         window.offset,
         window.field_ny,
     );
+    let (p0, p1, poff) = (window.planes.start, window.planes.end, window.plane_offset);
+    // The local field row of row y of plane z (both inside the window).
+    let local = move |y: usize, z: usize| (y - y0 + off) + fny * (z - p0 + poff);
     // Nodes whose stencil misses the window's rows are left out (SKIP): a slab of a distributed
     // run buckets only the nodes near it. Dropping nodes keeps the order of the others, so each
     // cell still sums in the whole-lattice order.
     const SKIP: u32 = u32::MAX;
-    let whole = y0 == 0 && y1 == ny;
+    let whole = y0 == 0 && y1 == ny && p0 == 0 && p1 == nz;
     let SpreadBuffers {
         row,
         order,
@@ -296,8 +304,11 @@ fn spread_k<K: Delta<W>, const W: usize>(
                 "node outside the fluid: call check_inside first"
             );
             let [_, y, z] = first_cells::<K, W>(&periods, p);
-            // Rows y … y + W − 1 (wrapped) against y0 … y1 − 1.
-            if !whole && !(0..W).any(|b| (y0..y1).contains(&((y + b) % ny))) {
+            // Rows y … y + W − 1 and planes z … z + W − 1 (wrapped) against the window's.
+            let reaches = |first: usize, n: usize, window: &std::ops::Range<usize>| {
+                (0..W).any(|b| window.contains(&((first + b) % n)))
+            };
+            if !(whole || reaches(y, ny, &window.rows) && reaches(z, nz, &window.planes)) {
                 return SKIP;
             }
             (y + ny * z) as u32
@@ -327,8 +338,13 @@ fn spread_k<K: Delta<W>, const W: usize>(
         .max(nz / (4 * rayon::current_num_threads()))
         .max(W - 1);
     field.par_slabs(planes_per_slab * fny, |row0, slab| {
-        let z0 = row0 / fny;
-        let z1 = (z0 + planes_per_slab).min(nz);
+        // The slab's local planes, as global planes inside the window (halo planes skipped).
+        let (l0, l1) = (row0 / fny, slab.rows().end / fny);
+        let (l0, l1) = (l0.max(poff), l1.min(poff + (p1 - p0)));
+        if l0 >= l1 {
+            return;
+        }
+        let (z0, z1) = (l0 - poff + p0, l1 - poff + p0);
         // Stencils starting in planes z0 − (W − 1) … z1 − 1 reach the slab, visited in
         // ascending order (each cell sums by start plane); in a periodic box smaller than that
         // range each plane is visited once.
@@ -361,7 +377,7 @@ fn spread_k<K: Delta<W>, const W: usize>(
                             if yy < y0 || yy >= y1 {
                                 continue;
                             }
-                            slab.prefetch((yy - y0 + off) + fny * zz, x);
+                            slab.prefetch(local(yy, zz), x);
                         }
                     }
                 }
@@ -380,7 +396,7 @@ fn spread_k<K: Delta<W>, const W: usize>(
                             continue;
                         }
                         let wyz = wy[b] * wz[c];
-                        let cells = slab.row_mut((y - y0 + off) + fny * z);
+                        let cells = slab.row_mut(local(y, z));
                         for a in 0..W {
                             let w = wx[a] * wyz;
                             let cell = &mut cells[xs[a]];
@@ -393,6 +409,19 @@ fn spread_k<K: Delta<W>, const W: usize>(
             }
         }
     });
+}
+
+/// Does the stencil of a node at `p` start (wrapped) in a row y ∈ `block[0]` of a plane
+/// z ∈ `block[1]`? The first row and plane only: no weights are needed to pick the nodes.
+pub fn starts_in(
+    grid: &Grid,
+    k: KernelKind,
+    p: &[f64; 3],
+    block: &[std::ops::Range<usize>; 2],
+) -> bool {
+    let [_, ny, nz] = grid.size;
+    block[0].contains(&(k.span(p[1]).0.rem_euclid(ny as i64) as usize))
+        && block[1].contains(&(k.span(p[2]).0.rem_euclid(nz as i64) as usize))
 }
 
 /// Interpolates the fluid velocity (via `velocity(cell)`) at every node, in parallel.
@@ -500,23 +529,21 @@ fn interpolate_k<K: Delta<W>, const W: usize>(
 }
 
 /// [`interpolate_rows`] for the nodes whose stencil starts (wrapped) in a lattice row y ∈
-/// `rows`, the share of one rank of a distributed run: writes their velocities into `out` and
-/// returns their indices (ascending); the other entries of `out` are left as they are. The
-/// arithmetic of each node is that of [`interpolate_rows`].
+/// `rows` of a plane z ∈ `planes`, the share of one rank of a distributed run: writes their
+/// velocities into `out` and returns their indices (ascending); the other entries of `out` are
+/// left as they are. The arithmetic of each node is that of [`interpolate_rows`].
 pub fn interpolate_starting_in(
     grid: &Grid,
     k: KernelKind,
     positions: &[[f64; 3]],
-    rows: std::ops::Range<usize>,
+    block: [std::ops::Range<usize>; 2],
     velocity: impl VelocityRows,
     out: &mut [[f64; 3]],
 ) -> Vec<usize> {
-    let ny = grid.size[1];
     let mine: Vec<usize> = positions
         .par_iter()
         .enumerate()
-        // The first row of the y stencil only: no weights are needed to pick the nodes.
-        .filter(|(_, p)| rows.contains(&(k.span(p[1]).0.rem_euclid(ny as i64) as usize)))
+        .filter(|(_, p)| starts_in(grid, k, p, &block))
         .map(|(n, _)| n)
         .collect();
     let picked: Vec<[f64; 3]> = mine.iter().map(|&n| positions[n]).collect();

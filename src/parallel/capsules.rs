@@ -32,7 +32,7 @@
 use crate::contact::{contact_forces_counted, PartialContactStats};
 use crate::membrane::capsules::retain_by;
 use crate::membrane::{CapsulePart, CapsuleStats, MaxwellState, Sym2};
-use crate::parallel::{Comm, YSlabs};
+use crate::parallel::{Blocks, Comm};
 use crate::sim::coupled::Coupled;
 use crate::sim::FluidSolver;
 use std::sync::Arc;
@@ -41,8 +41,8 @@ use std::time::Instant;
 /// Which capsules this rank holds, and how to find the rank of any node or capsule.
 pub struct Ownership {
     pub(crate) comm: Arc<dyn Comm>,
-    /// The rank of every lattice row y.
-    row_rank: Vec<usize>,
+    /// The blocks of the lattice, one per rank.
+    blocks: Blocks,
     /// Global index of each capsule held, in the order of the container (ascending after
     /// [`replicate`] and [`own`]; migrants are appended).
     pub(crate) ids: Vec<usize>,
@@ -71,19 +71,15 @@ impl Ownership {
         node_counts: &[usize],
     ) -> Option<Self> {
         let comm = comm?;
-        let ny = fluid.size()[1];
-        if fluid.own_rows() == (0..ny) {
-            return None;
-        }
-        let slabs = YSlabs::new(ny, comm.size()).expect("the fluid was split already");
-        debug_assert_eq!(slabs.rows(comm.rank()), fluid.own_rows());
+        let blocks = fluid.blocks()?;
+        debug_assert_eq!(blocks.block(comm.rank()), fluid.own_block());
         let mut node_base = vec![0];
         for n in node_counts {
             node_base.push(node_base.last().unwrap() + n);
         }
         Some(Self {
             comm,
-            row_rank: (0..ny).map(|y| slabs.owner(y)).collect(),
+            blocks,
             ids: (0..node_counts.len()).collect(),
             node_base,
             replicated: true,
@@ -95,12 +91,21 @@ impl Ownership {
         })
     }
 
-    /// The rank owning a capsule with these nodes: the one holding the row of the mean node
-    /// position's y (wrapped into the box).
-    fn owner_of(&self, x: &[[f64; 3]], ny: usize) -> usize {
-        let cy = x.iter().map(|p| p[1]).sum::<f64>() / x.len() as f64;
+    /// The rank owning a capsule with these nodes: the one holding the row and plane of the
+    /// mean node position (y wrapped into the box; z wrapped too when it is periodic, else
+    /// the plane below it, clamped to the lattice).
+    fn owner_of(&self, x: &[[f64; 3]], grid: &crate::ibm::Grid) -> usize {
+        let [_, ny, nz] = grid.size;
+        let n = x.len() as f64;
+        let cy = x.iter().map(|p| p[1]).sum::<f64>() / n;
+        let cz = x.iter().map(|p| p[2]).sum::<f64>() / n;
         let row = (cy.rem_euclid(ny as f64).floor() as usize).min(ny - 1);
-        self.row_rank[row]
+        let plane = if grid.periodic_z {
+            (cz.rem_euclid(nz as f64).floor() as usize).min(nz - 1)
+        } else {
+            cz.floor().clamp(0.0, (nz - 1) as f64) as usize
+        };
+        self.blocks.owner(row, plane)
     }
 }
 
@@ -297,9 +302,14 @@ pub fn own(sys: &mut Coupled) {
     if !o.replicated {
         return;
     }
-    let (me, ny) = (o.comm.rank(), sys.grid.size[1]);
+    let me = o.comm.rank();
     let keep: Vec<Record> = (0..sys.capsules.len())
-        .filter(|&c| o.owner_of(&sys.capsules.positions()[sys.capsules.node_range(c)], ny) == me)
+        .filter(|&c| {
+            o.owner_of(
+                &sys.capsules.positions()[sys.capsules.node_range(c)],
+                &sys.grid,
+            ) == me
+        })
         .map(|c| record(sys, c))
         .collect();
     hold(sys, keep);
@@ -312,11 +322,14 @@ pub fn own(sys: &mut Coupled) {
 /// appended.
 fn migrate(sys: &mut Coupled) {
     let o = sys.ranks.as_ref().expect("distributed");
-    let (me, ny, size) = (o.comm.rank(), sys.grid.size[1], o.comm.size());
+    let (me, size) = (o.comm.rank(), o.comm.size());
     let mut sends = vec![Vec::new(); size];
     let mut keep = vec![true; sys.capsules.len()];
     for (c, k) in keep.iter_mut().enumerate() {
-        let to = o.owner_of(&sys.capsules.positions()[sys.capsules.node_range(c)], ny);
+        let to = o.owner_of(
+            &sys.capsules.positions()[sys.capsules.node_range(c)],
+            &sys.grid,
+        );
         if to != me {
             record(sys, c).encode(&mut sends[to]);
             *k = false;
@@ -381,7 +394,8 @@ pub fn step_owned(sys: &mut Coupled) {
     let mut sends: Vec<Vec<f64>> = (0..size)
         .map(|_| Vec::with_capacity(GHOST * sys.capsules.num_nodes() / size.min(2)))
         .collect();
-    let mut to = Vec::with_capacity(4);
+    let (nz, periodic_z) = (sys.grid.size[2], sys.grid.periodic_z);
+    let (mut to, mut ys, mut zs) = (Vec::new(), Vec::new(), Vec::new());
     for c in 0..sys.capsules.len() {
         let id = o.ids[c];
         let r = sys.capsules.node_range(c);
@@ -393,12 +407,34 @@ pub fn step_owned(sys: &mut Coupled) {
             &sys.capsules.viscous_forces()[r],
         );
         for i in 0..x.len() {
+            // The y- and z-slabs the zone meets, then their blocks.
             let first = k.span(x[i][1]).0;
-            to.clear();
+            ys.clear();
             for y in first - margin..first + width + margin {
-                let q = o.row_rank[y.rem_euclid(ny as i64) as usize];
-                if !to.contains(&q) {
-                    to.push(q);
+                let s = o.blocks.y.owner(y.rem_euclid(ny as i64) as usize);
+                if !ys.contains(&s) {
+                    ys.push(s);
+                }
+            }
+            let first = k.span(x[i][2]).0;
+            zs.clear();
+            for z in first - margin..first + width + margin {
+                let z = if periodic_z {
+                    z.rem_euclid(nz as i64)
+                } else if (0..nz as i64).contains(&z) {
+                    z
+                } else {
+                    continue;
+                };
+                let s = o.blocks.z.owner(z as usize);
+                if !zs.contains(&s) {
+                    zs.push(s);
+                }
+            }
+            to.clear();
+            for &iz in &zs {
+                for &iy in &ys {
+                    to.push(o.blocks.rank_at(iy, iz));
                 }
             }
             let m = [e[i][0] + v[i][0], e[i][1] + v[i][1], e[i][2] + v[i][2]];
@@ -443,10 +479,10 @@ pub fn step_owned(sys: &mut Coupled) {
     }
     // Packing, sending and merging the ghosts count as exchange time.
     let exchange_out = tc.elapsed().as_secs_f64();
-    let rows = sys.fluid.own_rows();
+    let block = sys.fluid.own_block();
     let home: Vec<bool> = pos
         .iter()
-        .map(|p| rows.contains(&(k.span(p[1]).0.rem_euclid(ny as i64) as usize)))
+        .map(|p| crate::ibm::starts_in(&sys.grid, k, p, &block))
         .collect();
     let mut contact = vec![[0.0; 3]; n];
     let share = contact_forces_counted(

@@ -20,6 +20,17 @@ pub trait Comm: Send + Sync {
     /// size), returns (what rank − 1 sent to its next, what rank + 1 sent to its previous).
     /// Every rank sends buffers of the same lengths as it receives.
     fn ring_exchange(&self, to_prev: &[f64], to_next: &[f64]) -> (Vec<f64>, Vec<f64>);
+    /// Pairwise exchange: sends `send` to rank `dest` (if any) and returns what rank `source`
+    /// (if any) sent to this one, `recv_len` values (the caller knows it from the geometry;
+    /// empty without a source). Every rank calls it, with partners that match: rank a sends to
+    /// b exactly when b receives from a.
+    fn exchange(
+        &self,
+        dest: Option<usize>,
+        send: &[f64],
+        source: Option<usize>,
+        recv_len: usize,
+    ) -> Vec<f64>;
     /// Every rank's `local`, in rank order, on every rank.
     fn all_gather(&self, local: &[f64]) -> Vec<Vec<f64>>;
     /// Personalised exchange: `sends[q]` goes to rank q (`sends` has one entry per rank);
@@ -148,6 +159,27 @@ impl Comm for ThreadComm {
         self.hub.barrier.wait();
         out
     }
+    fn exchange(
+        &self,
+        dest: Option<usize>,
+        send: &[f64],
+        source: Option<usize>,
+        recv_len: usize,
+    ) -> Vec<f64> {
+        let mut sends = vec![Vec::new(); self.hub.size];
+        if let Some(d) = dest {
+            sends[d] = send.to_vec();
+        }
+        let mut got = self.all_to_all(sends);
+        match source {
+            Some(s) => {
+                let v = std::mem::take(&mut got[s]);
+                assert_eq!(v.len(), recv_len, "exchange: rank {s} sent another length");
+                v
+            }
+            None => Vec::new(),
+        }
+    }
     fn all_gather(&self, local: &[f64]) -> Vec<Vec<f64>> {
         self.hub.floats.lock().unwrap()[self.rank][0] = local.to_vec();
         self.hub.barrier.wait();
@@ -239,6 +271,11 @@ mod tests {
                     assert_eq!(g, (0..size).map(|k| vec![k as u8; 2]).collect::<Vec<_>>());
                 }
                 assert_eq!(c.max_i64(rank as i64 * 3), (size as i64 - 1) * 3);
+                // Each rank sends [r; r + 1] two ranks up; rank 0 and 1 receive nothing.
+                let dest = (rank + 2 < size).then_some(rank + 2);
+                let source = rank.checked_sub(2);
+                let got = c.exchange(dest, &vec![r; rank + 1], source, rank.saturating_sub(1));
+                assert_eq!(got, source.map_or(vec![], |s| vec![s as f64; s + 1]));
                 assert_eq!(is_root(), rank == 0);
                 true
             });

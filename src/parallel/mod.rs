@@ -1,4 +1,4 @@
-//! Distributed runs (issue 8): the lattice split into y-slabs over ranks ([`YSlabs`]), halo
+//! Distributed runs (issue 8): the lattice split into blocks of y- and z-slabs over ranks ([`Blocks`]), halo
 //! exchange and canonical reductions ([`DistributedFluid`]), over a transport ([`Comm`]): MPI
 //! with the cargo feature `mpi` (`mpirun -np K capsflow run ...`), or in-process thread ranks
 //! ([`ThreadComm`]) for the tests.
@@ -19,7 +19,7 @@ pub mod fluid;
 pub mod mpi_comm;
 
 pub use comm::{agree_signal, is_root, set_world, world, Comm, ThreadComm};
-pub use decomposition::YSlabs;
+pub use decomposition::{Blocks, Slabs};
 pub use fluid::DistributedFluid;
 
 use crate::config::Precision;
@@ -27,16 +27,22 @@ use crate::fluid::ZBoundary;
 use crate::sim::FluidSolver;
 use std::sync::Arc;
 
-/// This rank's slab of the lattice, in the requested precision.
+/// This rank's block of the lattice, in the requested precision, split into `blocks`
+/// (`domain.blocks`) or automatically ([`Blocks::new`]).
 pub fn distributed_fluid(
     comm: Arc<dyn Comm>,
     p: Precision,
     size: [usize; 3],
     tau: f64,
     boundary: ZBoundary,
+    blocks: Option<[usize; 3]>,
 ) -> Result<Box<dyn FluidSolver>, String> {
     Ok(match p {
-        Precision::F64 => Box::new(DistributedFluid::<f64>::new(comm, size, tau, boundary)?),
-        Precision::F32 => Box::new(DistributedFluid::<f32>::new(comm, size, tau, boundary)?),
+        Precision::F64 => Box::new(DistributedFluid::<f64>::new(
+            comm, size, tau, boundary, blocks,
+        )?),
+        Precision::F32 => Box::new(DistributedFluid::<f32>::new(
+            comm, size, tau, boundary, blocks,
+        )?),
     })
 }

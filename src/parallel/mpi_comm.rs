@@ -12,6 +12,8 @@ use mpi::Count;
 /// Tags of the two directions of the ring exchange (with two ranks, rank − 1 = rank + 1).
 const TAG_UP: i32 = 11;
 const TAG_DOWN: i32 = 12;
+/// Tag of the pairwise exchange.
+const TAG_PAIR: i32 = 13;
 
 /// `MPI_COMM_WORLD` of an initialised MPI environment.
 pub struct MpiComm {
@@ -102,6 +104,31 @@ impl Comm for MpiComm {
             TAG_DOWN,
         );
         (from_prev, from_next)
+    }
+    fn exchange(
+        &self,
+        dest: Option<usize>,
+        send: &[f64],
+        source: Option<usize>,
+        recv_len: usize,
+    ) -> Vec<f64> {
+        let mut recv = vec![0.0; if source.is_some() { recv_len } else { 0 }];
+        mpi::request::scope(|scope| {
+            let sent = dest.map(|d| {
+                self.world
+                    .process_at_rank(d as i32)
+                    .immediate_send_with_tag(scope, send, TAG_PAIR)
+            });
+            if let Some(s) = source {
+                self.world
+                    .process_at_rank(s as i32)
+                    .receive_into_with_tag(&mut recv[..], TAG_PAIR);
+            }
+            if let Some(req) = sent {
+                req.wait();
+            }
+        });
+        recv
     }
     fn all_gather(&self, local: &[f64]) -> Vec<Vec<f64>> {
         let counts = self.counts(local.len());

@@ -134,22 +134,22 @@ pub fn build(l: &Loaded, d: &Derived, base: &Path) -> Result<Coupled> {
         }
     }
     let world = crate::parallel::world();
+    let mut shape = None;
     if let Some(comm) = &world {
-        // Each slab must hold the rows a stencil reaches beyond its first one.
+        // Each block must hold the rows and planes a stencil reaches beyond its first one:
+        // the automatic split chooses among those, a requested one is checked.
         let reach = c.ibm.kernel.width() - 1;
-        let thinnest = ny as usize / comm.size();
-        if thinnest < reach {
-            bail!(
-                "domain.size: ny = {ny} split between {} ranks gives slabs of {thinnest} rows, \
-                 fewer than the {} rows the {:?} kernel reaches (use at most {} ranks)",
-                comm.size(),
-                reach,
-                c.ibm.kernel,
-                ny as usize / reach
-            );
-        }
+        let blocks =
+            crate::parallel::Blocks::new(c.domain.size, comm.size(), c.domain.blocks, reach)
+                .map_err(|e| {
+                    anyhow::anyhow!(
+                        "{e} (the {:?} kernel reaches {reach} rows and planes)",
+                        c.ibm.kernel
+                    )
+                })?;
+        shape = Some(blocks.shape());
     }
-    let fluid = crate::sim::build_fluid_on(l, d, world)?;
+    let fluid = crate::sim::build_fluid_in(l, d, world, shape)?;
     let periodic_z = c.domain.boundary_z == BoundaryZ::Periodic;
     let mut sys = Coupled::new(fluid, capsules, c.ibm.kernel, periodic_z);
     sys.contact = crate::contact::ContactParams {

@@ -22,13 +22,14 @@ pub trait FluidSolver: Send + Sync {
     fn max_speed(&self) -> (f64, usize);
     fn wall_shear_stress(&self) -> (f64, f64);
     fn fields(&self) -> (Vec<f64>, Vec<[f64; 3]>);
-    /// The rows y0 … y1 (inclusive) this process writes as its piece of a snapshot, with their
-    /// density and velocity in (z, y, x) order: the whole lattice for a serial fluid, a slab
-    /// plus the first row of the next one (pieces share their boundary points) for a
-    /// distributed one. Collective.
-    fn piece_fields(&self) -> ([usize; 2], Vec<f64>, Vec<[f64; 3]>) {
+    /// The rows y0 … y1 and planes z0 … z1 (inclusive), as [y0, y1, z0, z1], this process
+    /// writes as its piece of a snapshot, with their density and velocity in (z, y, x) order:
+    /// the whole lattice for a serial fluid, a block plus the first row and plane of the next
+    /// ones (pieces share their boundary points) for a distributed one. Collective.
+    fn piece_fields(&self) -> ([usize; 4], Vec<f64>, Vec<[f64; 3]>) {
         let (rho, u) = self.fields();
-        ([0, self.size()[1] - 1], rho, u)
+        let [_, ny, nz] = self.size();
+        ([0, ny - 1, 0, nz - 1], rho, u)
     }
     fn steps(&self) -> u64;
     /// Storage precision name (`"f64"`, `"f32"`).
@@ -57,12 +58,17 @@ pub trait FluidSolver: Send + Sync {
     /// The velocity of the last step interpolated to `positions` ([`ibm::interpolate`] over
     /// [`Fluid::step_velocity`]).
     fn interpolate(&self, grid: &Grid, k: KernelKind, positions: &[[f64; 3]], out: &mut [[f64; 3]]);
-    /// The lattice rows y this process holds: all of them for a serial fluid, the slab of one
-    /// rank for a distributed one.
-    fn own_rows(&self) -> std::ops::Range<usize> {
-        0..self.size()[1]
+    /// The lattice rows y and planes z this process holds, as [rows, planes]: all of them for a
+    /// serial fluid, the block of one rank for a distributed one.
+    fn own_block(&self) -> [std::ops::Range<usize>; 2] {
+        let [_, ny, nz] = self.size();
+        [0..ny, 0..nz]
     }
-    /// Interpolates only the nodes whose stencil starts in [`FluidSolver::own_rows`], exactly
+    /// How a distributed fluid is split between ranks (`None` for a serial fluid).
+    fn blocks(&self) -> Option<crate::parallel::Blocks> {
+        None
+    }
+    /// Interpolates only the nodes whose stencil starts in [`FluidSolver::own_block`], exactly
     /// as [`FluidSolver::interpolate`] does, and returns their indices (ascending); the other
     /// entries of `out` are left as they are. Collective (the velocity halo), but nothing is
     /// gathered: the capsules owned by ranks (`crate::parallel::capsules`) send the velocities

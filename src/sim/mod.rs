@@ -31,6 +31,16 @@ pub fn build_fluid_on(
     d: &Derived,
     comm: Option<std::sync::Arc<dyn crate::parallel::Comm>>,
 ) -> Result<Box<dyn FluidSolver>> {
+    build_fluid_in(l, d, comm, l.config.domain.blocks)
+}
+
+/// [`build_fluid_on`] split into `blocks` ([b_x, b_y, b_z]; `None`: automatically).
+pub fn build_fluid_in(
+    l: &Loaded,
+    d: &Derived,
+    comm: Option<std::sync::Arc<dyn crate::parallel::Comm>>,
+    blocks: Option<[usize; 3]>,
+) -> Result<Box<dyn FluidSolver>> {
     let c = &l.config;
     let boundary = match c.domain.boundary_z {
         BoundaryZ::Walls => ZBoundary::Walls {
@@ -42,10 +52,15 @@ pub fn build_fluid_on(
     let dom = &c.domain;
     let mut fl = match comm {
         None => new_fluid_with(dom.precision, dom.streaming, dom.size, dom.tau, boundary),
-        Some(comm) => {
-            crate::parallel::distributed_fluid(comm, dom.precision, dom.size, dom.tau, boundary)
-                .map_err(anyhow::Error::msg)?
-        }
+        Some(comm) => crate::parallel::distributed_fluid(
+            comm,
+            dom.precision,
+            dom.size,
+            dom.tau,
+            boundary,
+            blocks,
+        )
+        .map_err(anyhow::Error::msg)?,
     };
     match c.flow.initial {
         Initial::Couette if d.shear_rate > 0.0 => fl.init_couette(d.shear_rate),
@@ -316,16 +331,16 @@ pub fn write_fluid_vti(fl: &dyn FluidSolver, path: &Path) -> Result<std::path::P
         return Ok(path.to_path_buf());
     };
     let [nx, ny, nz] = fl.size();
-    let ([y0, y1], rho, u) = fl.piece_fields();
+    let ([y0, y1, z0, z1], rho, u) = fl.piece_fields();
     let u: Vec<f32> = u.iter().flatten().map(|&v| v as f32).collect();
     let stem = path.file_stem().expect("a file name").to_string_lossy();
     let piece_name = |r: usize| format!("{stem}_r{r}.vti");
     let piece = path.with_file_name(piece_name(comm.rank()));
-    let extent = [0, nx - 1, y0, y1, 0, nz - 1];
+    let extent = [0, nx - 1, y0, y1, z0, z1];
     let arrays = fluid_arrays(&rho, &u);
     let wrote = vtk::write_vti_piece(&piece, [nx, ny, nz], extent, &arrays)
         .with_context(|| format!("writing {}", piece.display()));
-    let extents = comm.all_gather(&[y0 as f64, y1 as f64]);
+    let extents = comm.all_gather(&[y0 as f64, y1 as f64, z0 as f64, z1 as f64]);
     wrote?;
     let master = path.with_extension("pvti");
     if is_root() {
@@ -334,7 +349,14 @@ pub fn write_fluid_vti(fl: &dyn FluidSolver, path: &Path) -> Result<std::path::P
             .enumerate()
             .map(|(r, e)| {
                 (
-                    [0, nx - 1, e[0] as usize, e[1] as usize, 0, nz - 1],
+                    [
+                        0,
+                        nx - 1,
+                        e[0] as usize,
+                        e[1] as usize,
+                        e[2] as usize,
+                        e[3] as usize,
+                    ],
                     piece_name(r),
                 )
             })

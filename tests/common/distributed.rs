@@ -121,35 +121,35 @@ pub fn vti_blocks_of(bytes: &[u8]) -> ([usize; 6], Vec<Vec<u8>>) {
 }
 
 /// The data blocks of a distributed snapshot (`.pvti` and its pieces) assembled in the layout
-/// of the whole lattice, as a serial `.vti` holds them.
+/// of the whole lattice, as a serial `.vti` holds them. Pieces are blocks of rows and planes,
+/// whole in x; the rows they share must hold the same data in each.
 pub fn assemble_pvti(path: &Path, whole: [usize; 3]) -> Vec<Vec<u8>> {
     let text = std::fs::read_to_string(path).unwrap();
     let [nx, ny, nz] = whole;
     let mut out: Vec<Vec<u8>> = Vec::new();
-    // Rows two pieces share must hold the same data in both.
-    let mut written = vec![false; ny];
+    let mut written = vec![false; ny * nz];
     for line in text.lines().filter(|l| l.starts_with("<Piece ")) {
         let src = line.split("Source=\"").nth(1).unwrap();
         let src = src.split('"').next().unwrap();
         let (ext, blocks) = vti_blocks_of(&std::fs::read(path.with_file_name(src)).unwrap());
-        assert_eq!((ext[0], ext[1], ext[4], ext[5]), (0, nx - 1, 0, nz - 1));
-        let h = ext[3] - ext[2] + 1;
+        assert_eq!((ext[0], ext[1]), (0, nx - 1));
+        let (h, d) = (ext[3] - ext[2] + 1, ext[5] - ext[4] + 1);
         if out.is_empty() {
             out = blocks
                 .iter()
-                .map(|b| vec![0u8; b.len() / (nx * h * nz) * nx * ny * nz])
+                .map(|b| vec![0u8; b.len() / (nx * h * d) * nx * ny * nz])
                 .collect();
         }
         for (o, b) in out.iter_mut().zip(&blocks) {
-            let bpp = b.len() / (nx * h * nz);
-            for z in 0..nz {
+            let bpp = b.len() / (nx * h * d);
+            for (kz, z) in (ext[4]..=ext[5]).enumerate() {
                 for (k, y) in (ext[2]..=ext[3]).enumerate() {
-                    let src = &b[bpp * nx * (k + h * z)..][..bpp * nx];
+                    let src = &b[bpp * nx * (k + h * kz)..][..bpp * nx];
                     let dst = &mut o[bpp * nx * (y + ny * z)..][..bpp * nx];
-                    if written[y] {
+                    if written[y + ny * z] {
                         assert!(
                             dst == src,
-                            "{}: row {y} differs between pieces",
+                            "{}: row {y} of plane {z} differs between pieces",
                             path.display()
                         );
                     }
@@ -157,7 +157,9 @@ pub fn assemble_pvti(path: &Path, whole: [usize; 3]) -> Vec<Vec<u8>> {
                 }
             }
         }
-        written[ext[2]..=ext[3]].fill(true);
+        for z in ext[4]..=ext[5] {
+            written[ext[2] + ny * z..=ext[3] + ny * z].fill(true);
+        }
     }
     assert!(
         written.iter().all(|&w| w),
