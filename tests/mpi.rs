@@ -36,7 +36,11 @@ fn capsflow(ranks: usize, args: &[&str]) -> Output {
         Command::new(bin)
     } else {
         let mut c = Command::new("mpirun");
-        c.args(["--oversubscribe", "-np", &ranks.to_string(), bin])
+        c.args(["--oversubscribe", "-np", &ranks.to_string()])
+            // Checkpoints gathered in messages of 1000 bytes: hundreds per rank, so the
+            // chunked gather (the path a 256³ checkpoint takes) is what every test runs.
+            .args(["-x", "CAPSFLOW_MPI_CHUNK_BYTES", bin])
+            .env("CAPSFLOW_MPI_CHUNK_BYTES", "1000")
             // Containers and CI run as root, which Open MPI refuses unless told.
             .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
             .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1");

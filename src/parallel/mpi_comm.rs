@@ -14,6 +14,19 @@ const TAG_UP: i32 = 11;
 const TAG_DOWN: i32 = 12;
 /// Tag of the pairwise exchange.
 const TAG_PAIR: i32 = 13;
+/// Tag of the gather to rank 0.
+const TAG_GATHER: i32 = 14;
+
+/// The largest message of [`MpiComm::gather_bytes`]: 1 GiB, well inside MPI's `int` counts;
+/// `CAPSFLOW_MPI_CHUNK_BYTES` sets another (the tests use a small one to cut a checkpoint
+/// into many messages).
+fn chunk_bytes() -> usize {
+    std::env::var("CAPSFLOW_MPI_CHUNK_BYTES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|&n: &usize| n > 0)
+        .unwrap_or(1 << 30)
+}
 
 /// `MPI_COMM_WORLD` of an initialised MPI environment.
 pub struct MpiComm {
@@ -164,24 +177,30 @@ impl Comm for MpiComm {
         out[me] = own;
         out
     }
+    /// Point to point, rank after rank, in messages of at most [`chunk_bytes`] bytes: a
+    /// checkpoint of 256³ in f64 is 2.5 GB, beyond the `int` counts and displacements of a
+    /// collective gather.
     fn gather_bytes(&self, local: &[u8]) -> Option<Vec<Vec<u8>>> {
+        let chunk = chunk_bytes();
         let root = self.world.process_at_rank(0);
-        let n = local.len() as Count;
         if self.world.rank() != 0 {
-            root.gather_into(&n);
-            root.gather_varcount_into(local);
+            root.send_with_tag(&(local.len() as u64), TAG_GATHER);
+            for c in local.chunks(chunk) {
+                root.send_with_tag(c, TAG_GATHER);
+            }
             return None;
         }
-        let mut counts = vec![0 as Count; self.world.size() as usize];
-        root.gather_into_root(&n, &mut counts[..]);
-        let displs = displacements(&counts);
-        let total: Count = counts.iter().sum();
-        let mut buf = vec![0u8; total as usize];
-        {
-            let mut part = PartitionMut::new(&mut buf[..], &counts[..], &displs[..]);
-            root.gather_varcount_into_root(local, &mut part);
+        let mut out = vec![local.to_vec()];
+        for r in 1..self.world.size() {
+            let from = self.world.process_at_rank(r);
+            let (n, _) = from.receive_with_tag::<u64>(TAG_GATHER);
+            let mut buf = vec![0u8; n as usize];
+            for c in buf.chunks_mut(chunk) {
+                from.receive_into_with_tag(c, TAG_GATHER);
+            }
+            out.push(buf);
         }
-        Some(split(&buf, &counts))
+        Some(out)
     }
     fn max_i64(&self, v: i64) -> i64 {
         let mut out = 0i64;
