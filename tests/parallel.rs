@@ -119,34 +119,31 @@ fn a_run_checkpointed_on_two_ranks_resumes_on_one_four_and_eight_to_the_same_fil
     let _ = std::fs::remove_dir_all(&whole);
 }
 
+/// The error every one of `ranks` thread ranks gets for a fluid run of `text`.
+fn errors_on(ranks: usize, text: &str, dir: &Path) -> Vec<String> {
+    let l = config::parse(text, "test", &[]).unwrap();
+    ThreadComm::run(ranks, |_| {
+        run_fluid_from(&l, dir, None, &quiet(None))
+            .map(|_| ())
+            .unwrap_err()
+            .to_string()
+    })
+}
+
 #[test]
 fn a_lattice_too_thin_for_the_ranks_is_refused_with_what_fits() {
+    let dir = fresh("thin");
+    // 5 rows in 3 requested y-slabs.
     let text = with_blocks(
         &config("f64").replace("[20, 12, 10]", "[20, 5, 10]"),
         Some([1, 3, 1]),
     );
-    let l = config::parse(&text, "test", &[]).unwrap();
-    let dir = fresh("thin");
-    let errs = ThreadComm::run(3, |_| {
-        run_fluid_from(&l, &dir, None, &quiet(None))
-            .map(|_| ())
-            .unwrap_err()
-            .to_string()
-    });
-    for e in errs {
+    for e in errors_on(3, &text, &dir) {
         assert!(e.contains("at most 2 ranks along y"), "{e}");
     }
-    // 20 × 5 × 10 fits 3 ranks as z-slabs when asked for none; too many ranks for any split
-    // is an error saying how many fit.
+    // Too many ranks for any split: the error says how many fit.
     let text = config("f64").replace("[20, 12, 10]", "[20, 3, 3]");
-    let l = config::parse(&text, "test", &[]).unwrap();
-    let errs = ThreadComm::run(2, |_| {
-        run_fluid_from(&l, &dir, None, &quiet(None))
-            .map(|_| ())
-            .unwrap_err()
-            .to_string()
-    });
-    for e in errs {
+    for e in errors_on(2, &text, &dir) {
         assert!(e.contains("cannot be split between 2 ranks"), "{e}");
         assert!(e.contains("use at most 1 ranks"), "{e}");
     }

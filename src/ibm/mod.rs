@@ -528,8 +528,8 @@ fn interpolate_k<K: Delta<W>, const W: usize>(
         });
 }
 
-/// [`interpolate_rows`] for the nodes whose stencil starts (wrapped) in a lattice row y ∈
-/// `rows` of a plane z ∈ `planes`, the share of one rank of a distributed run: writes their
+/// [`interpolate_rows`] for the nodes whose stencil starts (wrapped) in the `block` of rows and
+/// planes ([`starts_in`]), the share of one rank of a distributed run: writes their
 /// velocities into `out` and returns their indices (ascending); the other entries of `out` are
 /// left as they are. The arithmetic of each node is that of [`interpolate_rows`].
 pub fn interpolate_starting_in(

@@ -16,10 +16,6 @@ pub trait Comm: Send + Sync {
     fn rank(&self) -> usize;
     /// Number of ranks.
     fn size(&self) -> usize;
-    /// Periodic ring exchange: sends `to_prev` to rank − 1 and `to_next` to rank + 1 (mod
-    /// size), returns (what rank − 1 sent to its next, what rank + 1 sent to its previous).
-    /// Every rank sends buffers of the same lengths as it receives.
-    fn ring_exchange(&self, to_prev: &[f64], to_next: &[f64]) -> (Vec<f64>, Vec<f64>);
     /// Pairwise exchange: sends `send` to rank `dest` (if any) and returns what rank `source`
     /// (if any) sent to this one, `recv_len` values (the caller knows it from the geometry;
     /// empty without a source). Every rank calls it, with partners that match: rank a sends to
@@ -86,7 +82,7 @@ pub struct ThreadComm {
 struct Hub {
     size: usize,
     barrier: Barrier,
-    floats: Mutex<Vec<[Vec<f64>; 2]>>,
+    floats: Mutex<Vec<Vec<f64>>>,
     /// `posts[from][to]` of an all-to-all exchange.
     posts: Mutex<Vec<Vec<Vec<f64>>>>,
     bytes: Mutex<Vec<Vec<u8>>>,
@@ -100,7 +96,7 @@ impl ThreadComm {
         let hub = Arc::new(Hub {
             size,
             barrier: Barrier::new(size),
-            floats: Mutex::new(vec![[Vec::new(), Vec::new()]; size]),
+            floats: Mutex::new(vec![Vec::new(); size]),
             posts: Mutex::new(vec![Vec::new(); size]),
             bytes: Mutex::new(vec![Vec::new(); size]),
             ints: Mutex::new(vec![0; size]),
@@ -146,19 +142,6 @@ impl Comm for ThreadComm {
     fn size(&self) -> usize {
         self.hub.size
     }
-    fn ring_exchange(&self, to_prev: &[f64], to_next: &[f64]) -> (Vec<f64>, Vec<f64>) {
-        let n = self.hub.size;
-        self.hub.floats.lock().unwrap()[self.rank] = [to_prev.to_vec(), to_next.to_vec()];
-        self.hub.barrier.wait();
-        let out = {
-            let slots = self.hub.floats.lock().unwrap();
-            let prev = (self.rank + n - 1) % n;
-            let next = (self.rank + 1) % n;
-            (slots[prev][1].clone(), slots[next][0].clone())
-        };
-        self.hub.barrier.wait();
-        out
-    }
     fn exchange(
         &self,
         dest: Option<usize>,
@@ -181,16 +164,9 @@ impl Comm for ThreadComm {
         }
     }
     fn all_gather(&self, local: &[f64]) -> Vec<Vec<f64>> {
-        self.hub.floats.lock().unwrap()[self.rank][0] = local.to_vec();
+        self.hub.floats.lock().unwrap()[self.rank] = local.to_vec();
         self.hub.barrier.wait();
-        let out = self
-            .hub
-            .floats
-            .lock()
-            .unwrap()
-            .iter()
-            .map(|s| s[0].clone())
-            .collect();
+        let out = self.hub.floats.lock().unwrap().iter().cloned().collect();
         self.hub.barrier.wait();
         out
     }
@@ -249,11 +225,10 @@ mod tests {
                 };
                 assert_eq!((c.rank(), c.size()), (rank, size));
                 let r = rank as f64;
-                let (from_prev, from_next) = c.ring_exchange(&[r, -1.0], &[r, 1.0]);
-                let prev = ((rank + size - 1) % size) as f64;
-                let next = ((rank + 1) % size) as f64;
-                assert_eq!(from_prev, vec![prev, 1.0]);
-                assert_eq!(from_next, vec![next, -1.0]);
+                // Around the ring: to the next rank, from the previous one.
+                let (prev, next) = ((rank + size - 1) % size, (rank + 1) % size);
+                let got = c.exchange(Some(next), &[r, 1.0], Some(prev), 2);
+                assert_eq!(got, vec![prev as f64, 1.0]);
                 let all = c.all_gather(&vec![r; rank + 1]);
                 for (k, v) in all.iter().enumerate() {
                     assert_eq!(v, &vec![k as f64; k + 1]);

@@ -53,15 +53,6 @@ impl Slabs {
     pub fn owner(&self, y: usize) -> usize {
         self.starts.partition_point(|&s| s <= y) - 1
     }
-
-    /// The thinnest slab.
-    pub fn thinnest(&self) -> usize {
-        self.starts
-            .windows(2)
-            .map(|w| w[1] - w[0])
-            .min()
-            .unwrap_or(0)
-    }
 }
 
 /// The blocks of an nx × ny × nz lattice over `ranks` ranks: rank r = i_y + b_y i_z holds
@@ -159,21 +150,6 @@ impl Blocks {
     /// The rank holding row y of plane z.
     pub fn owner(&self, y: usize, z: usize) -> usize {
         self.rank_at(self.y.owner(y), self.z.owner(z))
-    }
-
-    /// The thinnest block along the split axes (rows or planes; usize::MAX when none is split).
-    pub fn thinnest(&self) -> usize {
-        let y = if self.y.parts() > 1 {
-            self.y.thinnest()
-        } else {
-            usize::MAX
-        };
-        let z = if self.z.parts() > 1 {
-            self.z.thinnest()
-        } else {
-            usize::MAX
-        };
-        y.min(z)
     }
 
     /// [b_x, b_y, b_z], as `domain.blocks` writes them.

@@ -4,14 +4,10 @@
 
 use super::Comm;
 use mpi::datatype::{Partition, PartitionMut};
-use mpi::point_to_point as p2p;
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
 use mpi::Count;
 
-/// Tags of the two directions of the ring exchange (with two ranks, rank − 1 = rank + 1).
-const TAG_UP: i32 = 11;
-const TAG_DOWN: i32 = 12;
 /// Tag of the pairwise exchange.
 const TAG_PAIR: i32 = 13;
 /// Tag of the gather to rank 0.
@@ -98,25 +94,6 @@ impl Comm for MpiComm {
     }
     fn size(&self) -> usize {
         self.world.size() as usize
-    }
-    fn ring_exchange(&self, to_prev: &[f64], to_next: &[f64]) -> (Vec<f64>, Vec<f64>) {
-        let n = self.world.size();
-        let r = self.world.rank();
-        let prev = self.world.process_at_rank((r + n - 1) % n);
-        let next = self.world.process_at_rank((r + 1) % n);
-        // Up: to the next rank, from the previous one (which sends a buffer as long as ours).
-        let mut from_prev = vec![0.0; to_next.len()];
-        p2p::send_receive_into_with_tags(to_next, &next, TAG_UP, &mut from_prev[..], &prev, TAG_UP);
-        let mut from_next = vec![0.0; to_prev.len()];
-        p2p::send_receive_into_with_tags(
-            to_prev,
-            &prev,
-            TAG_DOWN,
-            &mut from_next[..],
-            &next,
-            TAG_DOWN,
-        );
-        (from_prev, from_next)
     }
     fn exchange(
         &self,
