@@ -244,11 +244,45 @@ pub enum KernelKind {
 }
 
 /// `[ibm]`: immersed-boundary coupling.
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Ibm {
     #[serde(default)]
     pub kernel: KernelKind,
+    /// How the nodes of a viscous membrane move: `"explicit"` (x ← x + u Δt, the default) or
+    /// `"self_mobility"` (the Maxwell branch's stiff part implicit against the kernel's
+    /// self-mobility, [`crate::membrane::self_mobility`]).
+    #[serde(default)]
+    pub viscous_move: ViscousMoveKind,
+    /// Factor on the self-mobility Σ_x Δ(x_i − x)²/ρ₀ of `viscous_move = "self_mobility"`
+    /// (> 0; stable for any factor above about half the true one, docs/validation.md).
+    #[serde(default = "default_self_mobility_scale")]
+    pub self_mobility_scale: f64,
+}
+
+impl Default for Ibm {
+    fn default() -> Self {
+        Ibm {
+            kernel: KernelKind::default(),
+            viscous_move: ViscousMoveKind::default(),
+            self_mobility_scale: DEFAULT_SELF_MOBILITY_SCALE,
+        }
+    }
+}
+
+/// `ibm.viscous_move`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ViscousMoveKind {
+    #[default]
+    Explicit,
+    SelfMobility,
+}
+
+/// Default `ibm.self_mobility_scale`.
+pub const DEFAULT_SELF_MOBILITY_SCALE: f64 = 4.0;
+fn default_self_mobility_scale() -> f64 {
+    DEFAULT_SELF_MOBILITY_SCALE
 }
 
 /// `[contact]`: the capsule–capsule and capsule–wall repulsion (DESIGN.md §3; the paper's
@@ -584,6 +618,12 @@ fn validate(l: &Loaded) -> Result<(), ConfigError> {
             return err(
                 "capsule.area_ratio",
                 format!("must be > 0, got {}", cap.area_ratio),
+            );
+        }
+        if !positive(c.ibm.self_mobility_scale) {
+            return err(
+                "ibm.self_mobility_scale",
+                format!("must be > 0, got {}", c.ibm.self_mobility_scale),
             );
         }
         if cap.maxwell_modulus.is_some_and(|m| !positive(m)) {

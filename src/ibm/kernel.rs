@@ -63,6 +63,18 @@ impl KernelKind {
         }
     }
 
+    /// The kernel's self-weight at point p, Σ_x Δ(p − x)² = Π_axes Σ_k φ_k²: how much of a
+    /// force spread from p comes back when the velocity is read at p with the same kernel
+    /// (between 1/8 and 1 for the two-point kernel).
+    pub fn self_weight(self, p: [f64; 3]) -> f64 {
+        p.iter()
+            .map(|&x| {
+                let s = self.stencil(x);
+                s.weights[..s.width].iter().map(|w| w * w).sum::<f64>()
+            })
+            .product()
+    }
+
     /// The 1D stencil of a point at coordinate x.
     #[inline]
     pub fn stencil(self, x: f64) -> Stencil1 {

@@ -879,6 +879,50 @@ impl Capsules {
             });
     }
 
+    /// The semi-implicit node displacements of one step ([`super::self_mobility`]): from the
+    /// interpolated velocities `u`, the self-mobility `mobility` of every node and this step's
+    /// viscous forces, solves (M⁻¹ + G K) Δx = M⁻¹ u − (1 − a) φ_v per capsule into `dx`.
+    /// Parallel over capsules, each solved alone, so the result does not depend on the number
+    /// of threads. Returns the most iterations any capsule took. Without membrane viscosity
+    /// `dx` = `u`.
+    pub fn self_mobility_moves(
+        &self,
+        dt: f64,
+        mobility: &[f64],
+        u: &[[f64; 3]],
+        dx: &mut [[f64; 3]],
+    ) -> usize {
+        let visc = self.model.viscosity;
+        if !visc.is_active() {
+            dx.copy_from_slice(u);
+            return 0;
+        }
+        let (gain, relax) = (visc.gain(dt), 1.0 - visc.decay(dt));
+        let offs = &self.node_offsets;
+        let ds = split_by(dx, offs);
+        ds.into_par_iter()
+            .enumerate()
+            .map_init(super::self_mobility::Scratch::default, |s, (c, d)| {
+                let r = offs[c]..offs[c + 1];
+                let tpl = &self.templates[self.template_of[c]];
+                super::self_mobility::solve_move(
+                    &tpl.reference,
+                    &tpl.mesh.faces,
+                    &self.positions[r.clone()],
+                    gain,
+                    relax,
+                    &mobility[r.clone()],
+                    &u[r.clone()],
+                    &self.viscous[r],
+                    d,
+                    s,
+                )
+                .iterations
+            })
+            .max()
+            .unwrap_or(0)
+    }
+
     /// Potential energy of capsule `c` at the current positions (no state change).
     pub fn energy(&self, c: usize) -> f64 {
         let tpl = &self.templates[self.template_of[c]];

@@ -9,6 +9,7 @@
 //! * [`law`]: the [`ElasticLaw`] trait, face kinematics (F, C, invariants) and the one routine
 //!   P → nodal forces; laws in [`skalak`] and [`neo_hookean`].
 //! * [`maxwell_viscosity`]: the standard-linear-solid membrane viscosity (Maxwell branch).
+//! * [`self_mobility`]: the semi-implicit node move of the membrane viscosity.
 //! * [`volume`]: volume and global-area penalties.
 //! * [`capsules`]: all capsules in flat arrays and the parallel, deterministic force pass.
 //! * [`bench`]: timing of the force pass and the shape analysis.
@@ -23,6 +24,7 @@ pub mod mesh;
 pub mod mesh_io;
 pub mod neo_hookean;
 pub mod reference;
+pub mod self_mobility;
 pub mod skalak;
 pub mod tensor;
 pub mod volume;

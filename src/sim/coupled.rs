@@ -58,6 +58,24 @@ pub struct Coupled {
     /// ([`crate::parallel::capsules`]); `None` in a serial run. The per-node and per-capsule
     /// vectors above always refer to the capsules held.
     pub(crate) ranks: Option<Ownership>,
+    /// How nodes move when the membrane is viscous ([`ViscousMove`]).
+    pub viscous_move: ViscousMove,
+    /// Scratch of the semi-implicit move: self-mobility and displacement of every node held.
+    mobility: Vec<f64>,
+    displacement: Vec<[f64; 3]>,
+    /// Most conjugate-gradient iterations of a semi-implicit move so far.
+    pub max_move_iterations: usize,
+}
+
+/// How nodes move when the membrane is viscous.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case", tag = "scheme")]
+pub enum ViscousMove {
+    /// x ← x + u Δt, the viscous force lagged one step (the classical explicit coupling).
+    Explicit,
+    /// The stiff part of the Maxwell branch implicit against the kernel's self-mobility
+    /// m_i = scale · Σ_x Δ(x_i − x)² / ρ₀ ([`crate::membrane::self_mobility`]).
+    SelfMobility { scale: f64 },
 }
 
 impl Coupled {
@@ -104,6 +122,10 @@ impl Coupled {
             contact_stats: ContactStats::default(),
             spread_buffers: ibm::SpreadBuffers::default(),
             ranks,
+            viscous_move: ViscousMove::Explicit,
+            mobility: Vec::new(),
+            displacement: Vec::new(),
+            max_move_iterations: 0,
         }
     }
 
@@ -235,8 +257,31 @@ impl Coupled {
             });
     }
 
-    /// Moves every node held by its interpolated velocity, x ← x + u Δt.
+    /// Moves every node held: by its interpolated velocity, x ← x + u Δt, or by the
+    /// semi-implicit displacement of [`ViscousMove::SelfMobility`] (which then replaces the
+    /// stored node velocities).
     pub(crate) fn move_nodes(&mut self) {
+        if let ViscousMove::SelfMobility { scale } = self.viscous_move {
+            if self.capsules.model().viscosity.is_active() {
+                let kernel = self.kernel;
+                let n = self.capsules.num_nodes();
+                self.mobility.resize(n, 0.0);
+                self.displacement.resize(n, [0.0; 3]);
+                self.mobility
+                    .par_iter_mut()
+                    .zip(self.capsules.positions())
+                    .with_min_len(4096)
+                    .for_each(|(m, p)| *m = scale * kernel.self_weight(*p));
+                let it = self.capsules.self_mobility_moves(
+                    1.0,
+                    &self.mobility,
+                    &self.velocities,
+                    &mut self.displacement,
+                );
+                self.max_move_iterations = self.max_move_iterations.max(it);
+                std::mem::swap(&mut self.velocities, &mut self.displacement);
+            }
+        }
         self.capsules
             .positions_mut()
             .par_iter_mut()

@@ -1,0 +1,434 @@
+//! Semi-implicit node move for the membrane viscosity: the stiff part of the Maxwell branch is
+//! taken implicitly against the kernel's self-mobility.
+//!
+//! **Why.** In the explicit coupled step a node's viscous force φ_v is computed from the positions
+//! at the start of the step, spread, and the node then moves with the interpolated fluid
+//! velocity. At the node scale the Maxwell branch is a spring of modulus E_M (for Δt ≪ t_M) or
+//! a dashpot μ_m/Δt (Kelvin–Voigt), far stiffer than anything the fluid resists there: the
+//! two-point kernel hardly passes node-scale force patterns to the lattice, so nothing damps
+//! them, and the step tolerates only E_M ≲ 0.1 μ/Δx (measured; docs/validation.md).
+//!
+//! **What.** The part of a node's velocity that its own force produces within the step is
+//! roughly m_i φ_i with the self-mobility m_i = Σ_x Δ(x_i − x)² / ρ₀ (the kernel's weights
+//! squared: a force spread with Δ and the velocity read back with Δ). The viscous force the node
+//! will carry at the end of the step is, linearised in the node's displacement Δx,
+//!
+//!   φ_v⁺ ≈ a φ_v − G K Δx,     a = e^{−Δt/t_M},  G = (1 − a) μ_m/Δt,
+//!
+//! K the membrane's tangent operator at unit modulus (below). The node move takes that change
+//! of force implicitly against the self-mobility,
+//!
+//!   Δx = u Δt + M (φ_v⁺ − φ_v)   ⇔   (M⁻¹ + G K) Δx = M⁻¹ u Δt − (1 − a) φ_v,      (★)
+//!
+//! M = diag(m_i), u the interpolated velocity. For a stiff node-scale mode the correction
+//! cancels the node's own explicit response (a linear single-node model gives the amplification
+//! factor (m − m_true) G k / (1 + m G k) instead of 1 − m_true G k), so any E_M and even the
+//! Kelvin–Voigt limit are stable at the node scale. For smooth motion φ_v changes by O(Δt) per
+//! step and the correction is a slip of order m·|φ_v⁺ − φ_v|; summed over a run it displaces a
+//! node relative to the fluid by at most m·|φ_v|, which vanishes like the force per node (∝ the
+//! face area) under mesh refinement. Rigid motions are untouched (K annihilates them and
+//! φ_v is unchanged by them).
+//!
+//! **The tangent operator.** With F the face's deformation gradient, C = FᵀF, J = √det C, and a
+//! nodal displacement field w with δF = Σ_i w_i ⊗ ∇₀N_i, the Maxwell step changes C by
+//! δC = FᵀδF + δFᵀF and S_M by G·J C⁻¹ δC C⁻¹ (the Kelvin–Voigt target,
+//! [`super::maxwell_viscosity`]). The nodal forces change by −A0 F δS ∇₀N_i; K w is minus that
+//! sum. K is symmetric positive semi-definite: w·K w = Σ_f A0 ½ δC : J C⁻¹ δC C⁻¹ ≥ 0 (the
+//! dissipation of the rate δC), with the rigid motions as its null space. The term δF S_M (the
+//! stress already carried) is left out: it is O(|S_M|/G) smaller and indefinite.
+//!
+//! (★) is symmetric positive definite; it is solved per capsule by conjugate gradients
+//! preconditioned with M, starting from the explicit move Δx = u Δt. At the paper's settings
+//! (G = E_M ≈ 0.2 μ) m G λ_max(K) ≈ 1, so a handful of iterations reach 10⁻¹⁰.
+
+// The CG vector updates read best with node and axis indices.
+#![allow(clippy::needless_range_loop)]
+
+use super::law::{deformation_gradient, pk1, pk1_to_nodal_forces};
+use super::mesh::corners;
+use super::reference::Reference;
+use super::tensor::{Mat32, Sym2};
+
+/// Per-face data frozen during one solve: F, C⁻¹ and J.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct FrozenFace {
+    f: Mat32,
+    ci: Sym2,
+    j: f64,
+}
+
+/// What one solve did.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SolveStats {
+    /// Conjugate-gradient iterations.
+    pub iterations: usize,
+    /// Final residual relative to the right-hand side, in the M-norm.
+    pub residual: f64,
+}
+
+/// Relative residual (M-norm) at which the solve stops.
+pub const TOLERANCE: f64 = 1e-10;
+/// Most iterations per solve (the system is well conditioned; this only guards runaway cases).
+pub const MAX_ITERATIONS: usize = 200;
+
+/// Freezes F, C⁻¹ and J of every face at positions `x`.
+pub fn freeze(
+    reference: &Reference,
+    faces: &[[u32; 3]],
+    x: &[[f64; 3]],
+    out: &mut Vec<FrozenFace>,
+) {
+    out.clear();
+    out.extend(faces.iter().zip(&reference.faces).map(|(f, r)| {
+        let fg = deformation_gradient(&corners(x, f), r);
+        let c = super::law::cauchy_green(&fg);
+        FrozenFace {
+            f: fg,
+            ci: c.inverse(),
+            j: c.det().sqrt(),
+        }
+    }));
+}
+
+/// out = K w, the unit-modulus tangent of the Maxwell branch (module docs), for the faces frozen
+/// in `frozen`.
+pub fn tangent_apply(
+    reference: &Reference,
+    faces: &[[u32; 3]],
+    frozen: &[FrozenFace],
+    w: &[[f64; 3]],
+    out: &mut [[f64; 3]],
+) {
+    out.iter_mut().for_each(|o| *o = [0.0; 3]);
+    for ((f, r), fz) in faces.iter().zip(&reference.faces).zip(frozen) {
+        let df = deformation_gradient(&corners(w, f), r);
+        // δC = FᵀδF + δFᵀF
+        let a = |k: usize, l: usize| {
+            fz.f[0][k] * df[0][l] + fz.f[1][k] * df[1][l] + fz.f[2][k] * df[2][l]
+        };
+        let dc = Sym2::new(2.0 * a(0, 0), a(0, 1) + a(1, 0), 2.0 * a(1, 1));
+        // δS = J C⁻¹ δC C⁻¹
+        let ds = fz.ci.sandwich(dc).scale(fz.j);
+        let phi = pk1_to_nodal_forces(&pk1(&fz.f, ds), r);
+        for k in 0..3 {
+            let o = &mut out[f[k] as usize];
+            // K w = −δφ
+            o[0] -= phi[k][0];
+            o[1] -= phi[k][1];
+            o[2] -= phi[k][2];
+        }
+    }
+}
+
+fn dot(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| p[0] * q[0] + p[1] * q[1] + p[2] * q[2])
+        .sum()
+}
+
+/// Scratch vectors of one capsule's solve.
+#[derive(Clone, Debug, Default)]
+pub struct Scratch {
+    frozen: Vec<FrozenFace>,
+    r: Vec<[f64; 3]>,
+    z: Vec<[f64; 3]>,
+    p: Vec<[f64; 3]>,
+    q: Vec<[f64; 3]>,
+}
+
+/// Solves (★) for one capsule: `dx` ← the node displacements of the step, from the interpolated
+/// velocities `u` (times Δt = 1), this step's viscous forces `phi_v`, the self-mobilities
+/// `mobility` (> 0), the Maxwell gain G and relaxation 1 − a.
+#[allow(clippy::too_many_arguments)]
+pub fn solve_move(
+    reference: &Reference,
+    faces: &[[u32; 3]],
+    x: &[[f64; 3]],
+    gain: f64,
+    relax: f64,
+    mobility: &[f64],
+    u: &[[f64; 3]],
+    phi_v: &[[f64; 3]],
+    dx: &mut [[f64; 3]],
+    s: &mut Scratch,
+) -> SolveStats {
+    let n = x.len();
+    freeze(reference, faces, x, &mut s.frozen);
+    for v in [&mut s.r, &mut s.z, &mut s.p, &mut s.q] {
+        v.clear();
+        v.resize(n, [0.0; 3]);
+    }
+    // b = M⁻¹ u − (1 − a) φ_v ; x0 = u  ⇒  r0 = b − A x0 = −(1 − a) φ_v − G K u
+    dx.copy_from_slice(u);
+    tangent_apply(reference, faces, &s.frozen, dx, &mut s.q);
+    let mut bnorm = 0.0;
+    for i in 0..n {
+        for a in 0..3 {
+            let b = u[i][a] / mobility[i] - relax * phi_v[i][a];
+            bnorm += b * b * mobility[i];
+            s.r[i][a] = -relax * phi_v[i][a] - gain * s.q[i][a];
+            s.z[i][a] = mobility[i] * s.r[i][a];
+        }
+    }
+    s.p.copy_from_slice(&s.z);
+    let mut rz = dot(&s.r, &s.z);
+    let target = TOLERANCE * TOLERANCE * bnorm;
+    let mut it = 0;
+    while rz > target && it < MAX_ITERATIONS {
+        tangent_apply(reference, faces, &s.frozen, &s.p, &mut s.q);
+        for i in 0..n {
+            for a in 0..3 {
+                s.q[i][a] = s.p[i][a] / mobility[i] + gain * s.q[i][a];
+            }
+        }
+        let alpha = rz / dot(&s.p, &s.q);
+        for i in 0..n {
+            for a in 0..3 {
+                dx[i][a] += alpha * s.p[i][a];
+                s.r[i][a] -= alpha * s.q[i][a];
+                s.z[i][a] = mobility[i] * s.r[i][a];
+            }
+        }
+        let rz_new = dot(&s.r, &s.z);
+        let beta = rz_new / rz;
+        rz = rz_new;
+        for i in 0..n {
+            for a in 0..3 {
+                s.p[i][a] = s.z[i][a] + beta * s.p[i][a];
+            }
+        }
+        it += 1;
+    }
+    SolveStats {
+        iterations: it,
+        residual: if bnorm > 0.0 {
+            (rz / bnorm).sqrt()
+        } else {
+            0.0
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::membrane::capsules::{capsule_forces, MembraneParams, Model};
+    use crate::membrane::maxwell_viscosity::{to_lanes, MaxwellState};
+    use crate::membrane::Mesh;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// An icosphere sheared and stretched by a smooth field plus node noise, and its reference.
+    fn deformed(seed: u64) -> (Mesh, Reference, Vec<[f64; 3]>) {
+        let mesh = Mesh::icosphere(3, 4.0, [0.0; 3]).unwrap();
+        let reference = Reference::new(&mesh.vertices, &mesh.faces);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let x = mesh
+            .vertices
+            .iter()
+            .map(|p| {
+                let mut q = [1.2 * p[0] + 0.3 * p[2], 0.9 * p[1], 1.05 * p[2]];
+                q.iter_mut()
+                    .for_each(|v| *v += 0.05 * (rng.random::<f64>() - 0.5));
+                q
+            })
+            .collect();
+        (mesh, reference, x)
+    }
+
+    fn random_field(n: usize, seed: u64) -> Vec<[f64; 3]> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        (0..n)
+            .map(|_| std::array::from_fn(|_| rng.random::<f64>() - 0.5))
+            .collect()
+    }
+
+    /// K w is minus the derivative of the Kelvin–Voigt viscous forces (one Maxwell step with
+    /// t_M = 0 from C_prev = C(x)) along w: a central difference at ε = 10⁻⁵ agrees to 10⁻⁷
+    /// relative (the difference is O(ε²); the tolerance leaves room for round-off).
+    #[test]
+    fn self_mobility_tangent_is_the_derivative_of_the_viscous_forces() {
+        let (mesh, reference, x) = deformed(1);
+        let n = x.len();
+        let mu_m = 1.7;
+        let mut p = MembraneParams::skalak(1e-3, 1e-3);
+        p.mu_m = mu_m;
+        p.e_m = None;
+        p.k_v = 0.0;
+        let model = Model::new(&p);
+        let w = random_field(n, 2);
+        let rest: Vec<MaxwellState> = {
+            let mut fz = Vec::new();
+            freeze(&reference, &mesh.faces, &x, &mut fz);
+            fz.iter()
+                .map(|f| MaxwellState::at_rest(crate::membrane::law::cauchy_green(&f.f)))
+                .collect()
+        };
+        let viscous_at = |eps: f64| {
+            let y: Vec<[f64; 3]> = x
+                .iter()
+                .zip(&w)
+                .map(|(p, d)| std::array::from_fn(|a| p[a] + eps * d[a]))
+                .collect();
+            let mut states = to_lanes(&rest);
+            let (mut e, mut v) = (vec![[0.0; 3]; n], vec![[0.0; 3]; n]);
+            capsule_forces(
+                &model,
+                &reference,
+                &mesh.faces,
+                &y,
+                &mut states,
+                1.0,
+                &mut e,
+                &mut v,
+            );
+            v
+        };
+        let eps = 1e-5;
+        let (vp, vm) = (viscous_at(eps), viscous_at(-eps));
+        let mut fz = Vec::new();
+        freeze(&reference, &mesh.faces, &x, &mut fz);
+        let mut kw = vec![[0.0; 3]; n];
+        tangent_apply(&reference, &mesh.faces, &fz, &w, &mut kw);
+        let scale = kw.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+        let mut err = 0.0f64;
+        for i in 0..n {
+            for a in 0..3 {
+                let fd = -(vp[i][a] - vm[i][a]) / (2.0 * eps) / mu_m;
+                err = err.max((fd - kw[i][a]).abs());
+            }
+        }
+        assert!(scale > 1e-2, "{scale}");
+        assert!(
+            err < 1e-7 * scale,
+            "max error {err} against max |Kw| {scale}"
+        );
+    }
+
+    /// K is symmetric and positive semi-definite, and rigid motions (translations,
+    /// infinitesimal rotations) are in its null space.
+    #[test]
+    fn self_mobility_tangent_is_symmetric_psd_with_rigid_null_space() {
+        let (mesh, reference, x) = deformed(3);
+        let n = x.len();
+        let mut fz = Vec::new();
+        freeze(&reference, &mesh.faces, &x, &mut fz);
+        let apply = |w: &[[f64; 3]]| {
+            let mut o = vec![[0.0; 3]; n];
+            tangent_apply(&reference, &mesh.faces, &fz, w, &mut o);
+            o
+        };
+        let (u, w) = (random_field(n, 4), random_field(n, 5));
+        let (uk, wk) = (dot(&u, &apply(&w)), dot(&w, &apply(&u)));
+        assert!((uk - wk).abs() < 1e-12 * uk.abs().max(1.0), "{uk} vs {wk}");
+        for s in 6..16 {
+            let v = random_field(n, s);
+            assert!(dot(&v, &apply(&v)) > 0.0);
+        }
+        let norm = dot(&w, &apply(&w)).sqrt();
+        let translation = vec![[0.3, -0.2, 0.7]; n];
+        let rotation: Vec<[f64; 3]> = x
+            .iter()
+            .map(|p| {
+                let om = [0.2, -0.5, 0.4];
+                [
+                    om[1] * p[2] - om[2] * p[1],
+                    om[2] * p[0] - om[0] * p[2],
+                    om[0] * p[1] - om[1] * p[0],
+                ]
+            })
+            .collect();
+        for rigid in [translation, rotation] {
+            let k = apply(&rigid);
+            let m = k.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert!(m < 1e-12 * norm.max(1.0), "rigid motion gives |K w| = {m}");
+        }
+    }
+
+    /// The solve satisfies (★) to its tolerance, leaves a rigid motion without viscous force
+    /// unchanged, and with zero gain and force returns the explicit move.
+    #[test]
+    fn self_mobility_solve_satisfies_the_implicit_move() {
+        let (mesh, reference, x) = deformed(7);
+        let n = x.len();
+        let mobility: Vec<f64> = (0..n)
+            .map(|i| 0.2 + 0.6 * ((i * 7) % 11) as f64 / 10.0)
+            .collect();
+        let (u, phi) = (random_field(n, 8), random_field(n, 9));
+        let (gain, relax) = (0.3, 0.02);
+        let mut dx = vec![[0.0; 3]; n];
+        let mut s = Scratch::default();
+        let st = solve_move(
+            &reference,
+            &mesh.faces,
+            &x,
+            gain,
+            relax,
+            &mobility,
+            &u,
+            &phi,
+            &mut dx,
+            &mut s,
+        );
+        assert!(st.iterations > 0 && st.iterations < 60, "{st:?}");
+        let mut fz = Vec::new();
+        freeze(&reference, &mesh.faces, &x, &mut fz);
+        let mut kdx = vec![[0.0; 3]; n];
+        tangent_apply(&reference, &mesh.faces, &fz, &dx, &mut kdx);
+        let mut worst = 0.0f64;
+        for i in 0..n {
+            for a in 0..3 {
+                let lhs = dx[i][a] + mobility[i] * gain * kdx[i][a];
+                let rhs = u[i][a] - mobility[i] * relax * phi[i][a];
+                worst = worst.max((lhs - rhs).abs());
+            }
+        }
+        assert!(worst < 1e-8, "residual {worst}");
+        // a rigid translation and no viscous force: the move is the translation
+        let t = vec![[0.1, 0.2, -0.3]; n];
+        let zero = vec![[0.0; 3]; n];
+        solve_move(
+            &reference,
+            &mesh.faces,
+            &x,
+            gain,
+            relax,
+            &mobility,
+            &t,
+            &zero,
+            &mut dx,
+            &mut s,
+        );
+        assert!(dx
+            .iter()
+            .zip(&t)
+            .all(|(a, b)| (0..3).all(|k| (a[k] - b[k]).abs() < 1e-14)));
+        solve_move(
+            &reference,
+            &mesh.faces,
+            &x,
+            0.0,
+            0.0,
+            &mobility,
+            &u,
+            &zero,
+            &mut dx,
+            &mut s,
+        );
+        assert_eq!(dx, u);
+    }
+
+    /// The two-point kernel's self-weight: 1 on a lattice node, 1/8 at a cell centre.
+    #[test]
+    fn self_mobility_weight_of_the_two_point_kernel() {
+        use crate::config::KernelKind;
+        let k = KernelKind::TwoPoint;
+        assert!((k.self_weight([3.0, 4.0, 5.0]) - 1.0).abs() < 1e-15);
+        assert!((k.self_weight([3.5, 4.5, 5.5]) - 0.125).abs() < 1e-15);
+        for kind in KernelKind::ALL {
+            let w = kind.self_weight([0.3, 0.7, 0.1]);
+            assert!(w > 0.0 && w <= 1.0, "{kind:?}: {w}");
+        }
+    }
+}
