@@ -255,9 +255,14 @@ pub struct Ibm {
     #[serde(default)]
     pub viscous_move: ViscousMoveKind,
     /// Factor on the self-mobility Σ_x Δ(x_i − x)²/ρ₀ of `viscous_move = "self_mobility"`
-    /// (> 0; stable for any factor above about half the true one, docs/validation.md).
+    /// (> 0). A larger factor damps a stiffer spring (measured on the quick capsule: 4 holds
+    /// E_M/k_S = 72 for 15 t*, 16 holds 288 for 20 t*); the capsule changes by < 0.5 % from 16
+    /// to 32 (docs/validation.md).
     #[serde(default = "default_self_mobility_scale")]
     pub self_mobility_scale: f64,
+    /// Most conjugate-gradient iterations of the semi-implicit move per step (≥ 1).
+    #[serde(default = "default_self_mobility_iterations")]
+    pub self_mobility_iterations: usize,
 }
 
 impl Default for Ibm {
@@ -266,6 +271,7 @@ impl Default for Ibm {
             kernel: KernelKind::default(),
             viscous_move: ViscousMoveKind::default(),
             self_mobility_scale: DEFAULT_SELF_MOBILITY_SCALE,
+            self_mobility_iterations: DEFAULT_SELF_MOBILITY_ITERATIONS,
         }
     }
 }
@@ -280,9 +286,14 @@ pub enum ViscousMoveKind {
 }
 
 /// Default `ibm.self_mobility_scale`.
-pub const DEFAULT_SELF_MOBILITY_SCALE: f64 = 4.0;
+pub const DEFAULT_SELF_MOBILITY_SCALE: f64 = 16.0;
 fn default_self_mobility_scale() -> f64 {
     DEFAULT_SELF_MOBILITY_SCALE
+}
+/// Default `ibm.self_mobility_iterations`.
+pub const DEFAULT_SELF_MOBILITY_ITERATIONS: usize = 200;
+fn default_self_mobility_iterations() -> usize {
+    DEFAULT_SELF_MOBILITY_ITERATIONS
 }
 
 /// `[contact]`: the capsule–capsule and capsule–wall repulsion (DESIGN.md §3; the paper's
@@ -618,6 +629,12 @@ fn validate(l: &Loaded) -> Result<(), ConfigError> {
             return err(
                 "capsule.area_ratio",
                 format!("must be > 0, got {}", cap.area_ratio),
+            );
+        }
+        if c.ibm.self_mobility_iterations == 0 {
+            return err(
+                "ibm.self_mobility_iterations",
+                "must be at least 1, got 0".into(),
             );
         }
         if !positive(c.ibm.self_mobility_scale) {

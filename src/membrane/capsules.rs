@@ -891,6 +891,7 @@ impl Capsules {
         mobility: &[f64],
         u: &[[f64; 3]],
         dx: &mut [[f64; 3]],
+        max_iterations: usize,
     ) -> usize {
         let visc = self.model.viscosity;
         if !visc.is_active() {
@@ -915,6 +916,7 @@ impl Capsules {
                     &u[r.clone()],
                     &self.viscous[r],
                     d,
+                    max_iterations,
                     s,
                 )
                 .iterations

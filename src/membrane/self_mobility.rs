@@ -37,8 +37,9 @@
 //! dissipation of the rate δC), with the rigid motions as its null space. The term δF S_M (the
 //! stress already carried) is left out: it is O(|S_M|/G) smaller and indefinite.
 //!
-//! (★) is symmetric positive definite; it is solved per capsule by conjugate gradients
-//! preconditioned with M, starting from the explicit move Δx = u Δt. At the paper's settings
+//! (★) is symmetric positive definite; it is solved per capsule by conjugate gradients with a
+//! block-Jacobi preconditioner (the node's own 3×3 block I/m_i + G K_ii), starting from the
+//! explicit move Δx = u Δt. At the paper's settings
 //! (G = E_M ≈ 0.2 μ) m G λ_max(K) ≈ 1, so a handful of iterations reach 10⁻¹⁰.
 
 // The CG vector updates read best with node and axis indices.
@@ -48,6 +49,18 @@ use super::law::{deformation_gradient, pk1, pk1_to_nodal_forces};
 use super::mesh::corners;
 use super::reference::Reference;
 use super::tensor::{Mat32, Sym2};
+
+/// How nodes move when the membrane is viscous.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case", tag = "scheme")]
+pub enum ViscousMove {
+    /// x ← x + u Δt, the viscous force lagged one step (the classical explicit coupling).
+    Explicit,
+    /// The stiff part of the Maxwell branch implicit against the kernel's self-mobility
+    /// m_i = scale · Σ_x Δ(x_i − x)² / ρ₀ (module docs), solved with at most `iterations`
+    /// conjugate-gradient iterations per step.
+    SelfMobility { scale: f64, iterations: usize },
+}
 
 /// Per-face data frozen during one solve: F, C⁻¹ and J.
 #[derive(Clone, Copy, Debug, Default)]
@@ -62,13 +75,13 @@ pub struct FrozenFace {
 pub struct SolveStats {
     /// Conjugate-gradient iterations.
     pub iterations: usize,
-    /// Final residual relative to the right-hand side, in the M-norm.
+    /// Final residual relative to the right-hand side, in the preconditioner's norm.
     pub residual: f64,
 }
 
-/// Relative residual (M-norm) at which the solve stops.
+/// Relative residual (in the preconditioner's norm) at which the solve stops.
 pub const TOLERANCE: f64 = 1e-10;
-/// Most iterations per solve (the system is well conditioned; this only guards runaway cases).
+/// Default most iterations per solve.
 pub const MAX_ITERATIONS: usize = 200;
 
 /// Freezes F, C⁻¹ and J of every face at positions `x`.
@@ -120,6 +133,52 @@ pub fn tangent_apply(
     }
 }
 
+/// The 3×3 diagonal blocks of K (node i's own stiffness, K_ii = Σ_faces∋i A0 ∂(F δS ∇₀N_i)/∂w_i),
+/// for the block-Jacobi preconditioner: for a unit displacement e_a of corner k,
+/// δF = e_a ⊗ ∇₀N_k and δC_pq = F_ap g_q + g_p F_aq with g = ∇₀N_k.
+fn diagonal_blocks(
+    reference: &Reference,
+    faces: &[[u32; 3]],
+    frozen: &[FrozenFace],
+    out: &mut [[[f64; 3]; 3]],
+) {
+    out.iter_mut().for_each(|b| *b = [[0.0; 3]; 3]);
+    for ((f, r), fz) in faces.iter().zip(&reference.faces).zip(frozen) {
+        for k in 0..3 {
+            let g = r.grad[k];
+            for a in 0..3 {
+                let fa = fz.f[a];
+                let dc = Sym2::new(
+                    2.0 * fa[0] * g[0],
+                    fa[0] * g[1] + g[0] * fa[1],
+                    2.0 * fa[1] * g[1],
+                );
+                let ds = fz.ci.sandwich(dc).scale(fz.j);
+                let p = pk1(&fz.f, ds);
+                let blk = &mut out[f[k] as usize];
+                for (b, row) in p.iter().enumerate() {
+                    blk[b][a] += r.a0 * (row[0] * g[0] + row[1] * g[1]);
+                }
+            }
+        }
+    }
+}
+
+/// Inverse of a symmetric positive-definite 3×3 matrix (by its adjugate).
+fn inverse3(m: [[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    let c = |i: usize, j: usize| {
+        let (i1, i2) = ((i + 1) % 3, (i + 2) % 3);
+        let (j1, j2) = ((j + 1) % 3, (j + 2) % 3);
+        m[i1][j1] * m[i2][j2] - m[i1][j2] * m[i2][j1]
+    };
+    let det = m[0][0] * c(0, 0) + m[0][1] * c(0, 1) + m[0][2] * c(0, 2);
+    std::array::from_fn(|i| std::array::from_fn(|j| c(j, i) / det))
+}
+
+fn mul3(m: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
+    std::array::from_fn(|a| m[a][0] * v[0] + m[a][1] * v[1] + m[a][2] * v[2])
+}
+
 fn dot(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
     a.iter()
         .zip(b)
@@ -135,6 +194,8 @@ pub struct Scratch {
     z: Vec<[f64; 3]>,
     p: Vec<[f64; 3]>,
     q: Vec<[f64; 3]>,
+    /// Inverse diagonal blocks (M⁻¹ + G K_ii)⁻¹ of the preconditioner.
+    pinv: Vec<[[f64; 3]; 3]>,
 }
 
 /// Solves (★) for one capsule: `dx` ← the node displacements of the step, from the interpolated
@@ -151,6 +212,7 @@ pub fn solve_move(
     u: &[[f64; 3]],
     phi_v: &[[f64; 3]],
     dx: &mut [[f64; 3]],
+    max_iterations: usize,
     s: &mut Scratch,
 ) -> SolveStats {
     let n = x.len();
@@ -159,23 +221,35 @@ pub fn solve_move(
         v.clear();
         v.resize(n, [0.0; 3]);
     }
+    // block-Jacobi preconditioner P_i = I/m_i + G K_ii
+    s.pinv.clear();
+    s.pinv.resize(n, [[0.0; 3]; 3]);
+    diagonal_blocks(reference, faces, &s.frozen, &mut s.pinv);
+    for (b, m) in s.pinv.iter_mut().zip(mobility) {
+        let mut p: [[f64; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| gain * b[i][j]));
+        for (a, row) in p.iter_mut().enumerate() {
+            row[a] += 1.0 / m;
+        }
+        *b = inverse3(p);
+    }
     // b = M⁻¹ u − (1 − a) φ_v ; x0 = u  ⇒  r0 = b − A x0 = −(1 − a) φ_v − G K u
     dx.copy_from_slice(u);
     tangent_apply(reference, faces, &s.frozen, dx, &mut s.q);
     let mut bnorm = 0.0;
     for i in 0..n {
+        let b: [f64; 3] = std::array::from_fn(|a| u[i][a] / mobility[i] - relax * phi_v[i][a]);
+        let pb = mul3(&s.pinv[i], b);
+        bnorm += b[0] * pb[0] + b[1] * pb[1] + b[2] * pb[2];
         for a in 0..3 {
-            let b = u[i][a] / mobility[i] - relax * phi_v[i][a];
-            bnorm += b * b * mobility[i];
             s.r[i][a] = -relax * phi_v[i][a] - gain * s.q[i][a];
-            s.z[i][a] = mobility[i] * s.r[i][a];
         }
+        s.z[i] = mul3(&s.pinv[i], s.r[i]);
     }
     s.p.copy_from_slice(&s.z);
     let mut rz = dot(&s.r, &s.z);
     let target = TOLERANCE * TOLERANCE * bnorm;
     let mut it = 0;
-    while rz > target && it < MAX_ITERATIONS {
+    while rz > target && it < max_iterations {
         tangent_apply(reference, faces, &s.frozen, &s.p, &mut s.q);
         for i in 0..n {
             for a in 0..3 {
@@ -187,8 +261,8 @@ pub fn solve_move(
             for a in 0..3 {
                 dx[i][a] += alpha * s.p[i][a];
                 s.r[i][a] -= alpha * s.q[i][a];
-                s.z[i][a] = mobility[i] * s.r[i][a];
             }
+            s.z[i] = mul3(&s.pinv[i], s.r[i]);
         }
         let rz_new = dot(&s.r, &s.z);
         let beta = rz_new / rz;
@@ -346,6 +420,42 @@ mod tests {
         }
     }
 
+    /// The preconditioner's blocks are K's diagonal blocks: e_{i,a}ᵀ K e_{i,b} from the
+    /// matrix-free product, to round-off.
+    #[test]
+    fn self_mobility_diagonal_blocks_match_the_tangent() {
+        let (mesh, reference, x) = deformed(11);
+        let n = x.len();
+        let mut fz = Vec::new();
+        freeze(&reference, &mesh.faces, &x, &mut fz);
+        let mut blocks = vec![[[0.0; 3]; 3]; n];
+        diagonal_blocks(&reference, &mesh.faces, &fz, &mut blocks);
+        let mut out = vec![[0.0; 3]; n];
+        let mut worst = 0.0f64;
+        let mut largest = 0.0f64;
+        for i in (0..n).step_by(7) {
+            for b in 0..3 {
+                let mut e = vec![[0.0; 3]; n];
+                e[i][b] = 1.0;
+                tangent_apply(&reference, &mesh.faces, &fz, &e, &mut out);
+                for a in 0..3 {
+                    worst = worst.max((out[i][a] - blocks[i][a][b]).abs());
+                    largest = largest.max(out[i][a].abs());
+                }
+            }
+        }
+        assert!(largest > 1e-2, "{largest}");
+        assert!(worst < 1e-12 * largest, "{worst} against {largest}");
+        let m = [[2.0, 0.3, -0.1], [0.3, 1.5, 0.2], [-0.1, 0.2, 3.0]];
+        let inv = inverse3(m);
+        for (a, row) in m.iter().enumerate() {
+            for c in 0..3 {
+                let v: f64 = (0..3).map(|k| row[k] * inv[k][c]).sum();
+                assert!((v - f64::from(u8::from(a == c))).abs() < 1e-14);
+            }
+        }
+    }
+
     /// The solve satisfies (★) to its tolerance, leaves a rigid motion without viscous force
     /// unchanged, and with zero gain and force returns the explicit move.
     #[test]
@@ -369,6 +479,7 @@ mod tests {
             &u,
             &phi,
             &mut dx,
+            MAX_ITERATIONS,
             &mut s,
         );
         assert!(st.iterations > 0 && st.iterations < 60, "{st:?}");
@@ -398,6 +509,7 @@ mod tests {
             &t,
             &zero,
             &mut dx,
+            MAX_ITERATIONS,
             &mut s,
         );
         assert!(dx
@@ -414,6 +526,7 @@ mod tests {
             &u,
             &zero,
             &mut dx,
+            MAX_ITERATIONS,
             &mut s,
         );
         assert_eq!(dx, u);

@@ -156,6 +156,7 @@ pub fn build(l: &Loaded, d: &Derived, base: &Path) -> Result<Coupled> {
         crate::config::ViscousMoveKind::Explicit => ViscousMove::Explicit,
         crate::config::ViscousMoveKind::SelfMobility => ViscousMove::SelfMobility {
             scale: c.ibm.self_mobility_scale,
+            iterations: c.ibm.self_mobility_iterations,
         },
     };
     sys.contact = crate::contact::ContactParams {
@@ -595,7 +596,8 @@ fn write_summary(l: &Loaded, d: &Derived, dir: &Path, n: usize, v0: f64, wall: f
     let [nx, ny, nz] = c.domain.size;
     let mut out = json!({
         "inputs": {
-            "Ca": cap.capillary, "Bq": cap.boussinesq, "phi": n as f64 * v0 / (nx * ny * nz) as f64,
+            "Ca": cap.capillary, "Bq": cap.boussinesq, "phi": n as f64 * 4.0 / 3.0 * std::f64::consts::PI * cap.radius.powi(3) / (nx * ny * nz) as f64,
+            "phi_mesh": n as f64 * v0 / (nx * ny * nz) as f64,
             "Re": d.reynolds, "N": n, "size": c.domain.size, "R": cap.radius, "tau": c.domain.tau,
             "law": cap.law, "area_ratio": cap.area_ratio, "maxwell_modulus": d.capsule.as_ref().map(|cd| cd.maxwell_modulus),
             "volume_modulus": cap.volume_modulus, "kernel": c.ibm.kernel,

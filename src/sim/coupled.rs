@@ -11,6 +11,7 @@
 use crate::config::KernelKind;
 use crate::contact::{contact_forces, ContactBox, ContactParams, ContactStats};
 use crate::ibm::{self, Grid, WallError};
+pub use crate::membrane::self_mobility::ViscousMove;
 use crate::membrane::Capsules;
 use crate::parallel::capsules::{self as owned, Ownership};
 use crate::sim::FluidSolver;
@@ -65,17 +66,6 @@ pub struct Coupled {
     displacement: Vec<[f64; 3]>,
     /// Most conjugate-gradient iterations of a semi-implicit move so far.
     pub max_move_iterations: usize,
-}
-
-/// How nodes move when the membrane is viscous.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case", tag = "scheme")]
-pub enum ViscousMove {
-    /// x ← x + u Δt, the viscous force lagged one step (the classical explicit coupling).
-    Explicit,
-    /// The stiff part of the Maxwell branch implicit against the kernel's self-mobility
-    /// m_i = scale · Σ_x Δ(x_i − x)² / ρ₀ ([`crate::membrane::self_mobility`]).
-    SelfMobility { scale: f64 },
 }
 
 impl Coupled {
@@ -261,7 +251,7 @@ impl Coupled {
     /// semi-implicit displacement of [`ViscousMove::SelfMobility`] (which then replaces the
     /// stored node velocities).
     pub(crate) fn move_nodes(&mut self) {
-        if let ViscousMove::SelfMobility { scale } = self.viscous_move {
+        if let ViscousMove::SelfMobility { scale, iterations } = self.viscous_move {
             if self.capsules.model().viscosity.is_active() {
                 let kernel = self.kernel;
                 let n = self.capsules.num_nodes();
@@ -277,6 +267,7 @@ impl Coupled {
                     &self.mobility,
                     &self.velocities,
                     &mut self.displacement,
+                    iterations,
                 );
                 self.max_move_iterations = self.max_move_iterations.max(it);
                 std::mem::swap(&mut self.velocities, &mut self.displacement);
