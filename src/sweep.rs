@@ -743,7 +743,7 @@ fn log_tail(path: &Path, lines: usize) -> String {
 }
 
 /// The columns of `summary.csv` after `run` and the grid keys.
-pub const SUMMARY_COLUMNS: [&str; 33] = [
+pub const SUMMARY_COLUMNS: [&str; 35] = [
     "Ca",
     "Bq",
     "phi",
@@ -770,6 +770,8 @@ pub const SUMMARY_COLUMNS: [&str; 33] = [
     "mu_r_err",
     "mu_r_wall",
     "mu_r_wall_err",
+    "mu_r_contact",
+    "mu_r_contact_err",
     "Ca_eff",
     "sigma_v_over_sigma_p",
     "converged",
@@ -844,6 +846,8 @@ pub fn summary_values(s: &serde_json::Value) -> Vec<f64> {
         get(&["mu_r_err"]),
         get(&["mu_r_wall"]),
         get(&["mu_r_wall_err"]),
+        get(&["mu_r_contact"]),
+        get(&["mu_r_contact_err"]),
         ca_eff,
         get(&["sigma_v_over_sigma_p"]),
         get(&["converged"]),

@@ -233,8 +233,39 @@ fn dense_suspension_is_thread_independent_and_stays_apart() {
         c["sxz_viscous"][n - 1] > 0.0,
         "Bq = 10 has a viscous stress"
     );
+    // the paper's Σ^p = Σ^e + Σ^v; the contact stresslet beside it, not in it
+    for i in 0..n {
+        let (e, v, k) = (
+            c["sxz_elastic"][i],
+            c["sxz_viscous"][i],
+            c["sxz_contact"][i],
+        );
+        assert!((c["sxz_particle"][i] - (e + v)).abs() < 1e-6 * (e.abs() + v.abs()) + 1e-15);
+        assert!((c["mu_r_stresslet"][i] - (1.0 + e + v)).abs() < 1e-6);
+        assert!((c["mu_r_contact"][i] - (1.0 + e + v + k)).abs() < 1e-6);
+    }
+    assert!(
+        c["sxz_contact"].iter().any(|&k| k != 0.0),
+        "contact acted, so its stresslet is not zero"
+    );
     let s = summary(&a);
-    for k in ["mu_r", "mu_r_wall", "Ca_eff", "sigma_v_over_sigma_p"] {
+    let r = 4.0 / 3.0 * std::f64::consts::PI * s["inputs"]["R"].as_f64().unwrap().powi(3);
+    let cells: f64 = s["inputs"]["size"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .product();
+    let phi = s["inputs"]["N"].as_f64().unwrap() * r / cells;
+    assert!((s["inputs"]["phi"].as_f64().unwrap() - phi).abs() < 1e-12);
+    assert!(s["inputs"]["phi_mesh"].as_f64().unwrap() < phi);
+    for k in [
+        "mu_r",
+        "mu_r_wall",
+        "mu_r_contact",
+        "Ca_eff",
+        "sigma_v_over_sigma_p",
+    ] {
         assert!(s[k].is_number(), "summary.json: {k}");
     }
     assert!(s["inputs"]["N"].as_u64().unwrap() > 20);

@@ -26,13 +26,16 @@ use anyhow::{bail, Context, Result};
 use serde_json::json;
 use std::path::Path;
 
-/// Columns of `suspension.csv`. Stresses are Σ^p parts over μγ̇; `n1_particle` =
-/// (Σ^p_xx − Σ^p_zz)/(μγ̇), `n2_particle` = (Σ^p_zz − Σ^p_yy)/(μγ̇) (x flow, z gradient, y
-/// vorticity); `mu_r_wall` = mean of the two wall shear stresses over μγ̇; `min_gap` = the
+/// Columns of `suspension.csv`. Stresses are over μγ̇. `sxz_particle` is the paper's particle
+/// stress Σ^p = Σ^e + Σ^v (elastic plus viscous, its §4.2); the contact stresslet Σ^c is
+/// reported apart (`sxz_contact`). `n1_particle` = (Σ^p_xx − Σ^p_zz)/(μγ̇), `n2_particle` =
+/// (Σ^p_zz − Σ^p_yy)/(μγ̇) (x flow, z gradient, y vorticity); `mu_r_stresslet` = 1 + Σ^p_xz/(μγ̇)
+/// (the paper's μ_r); `mu_r_contact` = 1 + (Σ^p + Σ^c)_xz/(μγ̇), every force on the fluid, the
+/// one to compare with `mu_r_wall` = mean of the two wall shear stresses over μγ̇; `min_gap` = the
 /// smallest distance between nodes of different capsules, ∞ when none are closer than
 /// [`GAP_CUTOFF`]; `contact_pairs` = node pairs within the contact range δ0; `max_volume_error`
 /// = the largest |V/V0 − 1| of any capsule.
-pub const SUSPENSION_COLUMNS: [&str; 15] = [
+pub const SUSPENSION_COLUMNS: [&str; 16] = [
     "step",
     "time",
     "mean_D",
@@ -48,6 +51,7 @@ pub const SUSPENSION_COLUMNS: [&str; 15] = [
     "min_gap",
     "contact_pairs",
     "max_volume_error",
+    "mu_r_contact",
 ];
 
 /// How far `min_gap` looks (Δx): twice the paper's contact range δ0 = 1.
@@ -168,7 +172,9 @@ pub fn row(
             }
         }
     }
-    let total: [f64; 6] = std::array::from_fn(|k| parts[0][k] + parts[1][k] + parts[2][k]);
+    // the paper's Σ^p = Σ^e + Σ^v; with the contact stresslet, every force on the fluid
+    let total: [f64; 6] = std::array::from_fn(|k| parts[0][k] + parts[1][k]);
+    let with_contact = total[4] + parts[2][4];
     let (top, bottom) = sys.fluid.wall_shear_stress();
     let mu_r_wall = 0.5 * (top + bottom) / (d.dynamic_viscosity * d.shear_rate);
     let min_gap = min_distance(
@@ -203,12 +209,15 @@ pub fn row(
         min_gap,
         sys.contact_stats.pairs as f64,
         max_volume_error,
+        1.0 + with_contact,
     ]
 }
 
 /// Steady values of `suspension.csv` (mean over the last fifth, error from block averages)
-/// for `summary.json`: μ_r from the stresslets and from the walls, Ca_eff = Ca·μ_r, the
-/// viscous share Σ^v_xz/Σ^p_xz, and the stress parts.
+/// for `summary.json`: the paper's μ_r = 1 + Σ^p_xz/(μγ̇) with Σ^p = Σ^e + Σ^v, the same with
+/// the contact stresslet (`mu_r_contact`) and from the walls, Ca_eff = Ca·μ_r, the viscous
+/// share Σ^v_xz/Σ^p_xz, and the stress parts. A run written before `mu_r_contact` existed
+/// reports it as null.
 pub fn steady_summary(dir: &Path, capillary: f64) -> Result<serde_json::Value> {
     let path = dir.join("suspension.csv");
     let table = Table::read(&path)?;
@@ -224,6 +233,9 @@ pub fn steady_summary(dir: &Path, capillary: f64) -> Result<serde_json::Value> {
     };
     let mu_r = steady("mu_r_stresslet")?;
     let mu_r_wall = steady("mu_r_wall")?;
+    let mu_r_contact = table
+        .column("mu_r_contact")
+        .and_then(|c| steady_average(&times, &c, STEADY_FRACTION).ok());
     let (se, sv, sc, sp) = (
         steady("sxz_elastic")?,
         steady("sxz_viscous")?,
@@ -233,6 +245,7 @@ pub fn steady_summary(dir: &Path, capillary: f64) -> Result<serde_json::Value> {
     Ok(json!({
         "mu_r": mu_r.mean, "mu_r_err": mu_r.err,
         "mu_r_wall": mu_r_wall.mean, "mu_r_wall_err": mu_r_wall.err,
+        "mu_r_contact": mu_r_contact.map(|a| a.mean), "mu_r_contact_err": mu_r_contact.map(|a| a.err),
         "Ca_eff": capillary * mu_r.mean,
         "sigma_v_over_sigma_p": sv.mean / sp.mean,
         "stress": {
