@@ -27,6 +27,14 @@ pub const MAXWELL_STABILITY_CAP: f64 = 0.15;
 /// the Maxwell branch as such; bending resistance does not help (the mode is in-plane).
 pub const MAXWELL_CONTACT_CAP: f64 = 0.03;
 
+/// The cap with the semi-implicit node move (`ibm.viscous_move = "self_mobility"`), for one
+/// capsule or many, E_M ≤ 2 μ: the move takes the spring's stiff part implicitly, so the
+/// explicit bound above no longer applies. Measured (docs/validation.md): the quick capsule
+/// (R = 5, Re = 0.05, Ca = 0.2, Bq = 50, scale 16) ran 20 t* at E_M = 2.4 μ and blew up at
+/// 36.6 t* at 4.8 μ; at the paper's settings (R = 8, Re = 0.01) t_M γ̇ = 0.05 at Bq = 50 needs
+/// 0.2 μ, and a perturbed capsule at rest stayed smooth for 24 000 steps at 1.2 μ.
+pub const MAXWELL_SELF_MOBILITY_CAP: f64 = 2.0;
+
 /// Target t_M γ̇ of the automatic Maxwell modulus: the branch acts as the dashpot μ_m when its
 /// relaxation is fast against the membrane's deformation cycle 1/γ̇ (study: D changes by
 /// 0.1 % from t_M γ̇ = 0.2 to 0.1).
@@ -97,7 +105,8 @@ pub struct CapsuleDerived {
     /// Maxwell spring E_M (and E_M/k_S) and relaxation time t_M = μ_m/E_M (steps).
     pub e_m: f64,
     pub maxwell_modulus: f64,
-    /// The stability cap of E_M/μ that applies ([`MAXWELL_STABILITY_CAP`] for one capsule,
+    /// The stability cap of E_M/μ that applies ([`MAXWELL_SELF_MOBILITY_CAP`] with the
+    /// semi-implicit move, else [`MAXWELL_STABILITY_CAP`] for one capsule and
     /// [`MAXWELL_CONTACT_CAP`] for several).
     pub maxwell_cap: f64,
     pub t_m: f64,
@@ -127,7 +136,10 @@ impl Derived {
             };
             let mu_m = cap.boussinesq * mu * cap.radius;
             let many = c.suspension.is_some() || cap.centres.len() > 1;
-            let maxwell_cap = if many {
+            let implicit = c.ibm.viscous_move == crate::config::ViscousMoveKind::SelfMobility;
+            let maxwell_cap = if implicit {
+                MAXWELL_SELF_MOBILITY_CAP
+            } else if many {
                 MAXWELL_CONTACT_CAP
             } else {
                 MAXWELL_STABILITY_CAP
@@ -222,5 +234,30 @@ mod tests {
         assert!((cd.t_star - 0.2 / d.shear_rate).abs() < 1e-6 * cd.t_star);
         assert_eq!(d.steps, (10.0 * cd.t_star).round() as u64);
         assert!((d.reynolds - 0.01).abs() < 1e-15);
+    }
+
+    /// The automatic spring: at the paper's settings (Bq = 50, Ca = 0.2) t_M γ̇ = 0.05 needs
+    /// E_M ≈ 0.21 μ. The explicit move caps it at 0.15 μ for one capsule and 0.03 μ for a
+    /// suspension (a jump between the φ panels); the self-mobility move gives 0.05 to both.
+    #[test]
+    fn automatic_spring_is_one_rule_with_the_self_mobility_move() {
+        let base = "[domain]\nsize=[64,64,64]\n[flow]\nreynolds=0.01\n[run]\nduration=1.0\noutput_every=0.1\n\
+                    [capsule]\nradius=8.0\ncapillary=0.2\nboussinesq=50.0\n";
+        let tm = |extra: &str| {
+            let l = crate::config::parse(&format!("{base}{extra}"), "t", &[]).unwrap();
+            let cd = Derived::from_config(&l.config).capsule.unwrap();
+            (cd.t_m_shear, cd.e_m * 6.0)
+        };
+        let sm = "[ibm]\nviscous_move=\"self_mobility\"\n";
+        let susp = "[suspension]\ncount=10\npacking=\"random\"\n";
+        let (one_ex, e_one) = tm("");
+        let (many_ex, _) = tm(susp);
+        let (one_sm, e_sm) = tm(sm);
+        let (many_sm, _) = tm(&format!("{sm}{susp}"));
+        assert!((e_one - MAXWELL_STABILITY_CAP).abs() < 1e-12, "{e_one}");
+        assert!(one_ex > 0.06 && many_ex > 5.0 * one_ex, "{one_ex} {many_ex}");
+        assert!((one_sm - MAXWELL_TARGET_TM_SHEAR).abs() < 1e-12, "{one_sm}");
+        assert!((many_sm - one_sm).abs() < 1e-12, "{many_sm}");
+        assert!(e_sm > 0.2 && e_sm < 0.22, "E_M/μ = {e_sm}");
     }
 }

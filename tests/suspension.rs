@@ -234,6 +234,7 @@ fn dense_suspension_is_thread_independent_and_stays_apart() {
         "Bq = 10 has a viscous stress"
     );
     // the paper's Σ^p = Σ^e + Σ^v; the contact stresslet beside it, not in it
+    #[allow(clippy::needless_range_loop)] // six columns at the same row
     for i in 0..n {
         let (e, v, k) = (
             c["sxz_elastic"][i],

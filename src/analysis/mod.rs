@@ -1,10 +1,12 @@
 //! Analysis of the capsule observables (`DESIGN.md` §5): the damped-oscillator fit of the
 //! transient deformation, capsule averages with error bars, steady values, and the plot of
-//! D(t/t*) with its fit (the paper's Fig. 2), and the paper's figures from a sweep.
+//! D(t/t*) with its fit (the paper's Fig. 2), the paper's figures from a sweep, and the
+//! small-deformation theory of a viscoelastic capsule.
 
 pub mod figures;
 pub mod fit;
 pub mod plot;
+pub mod small_deformation;
 pub mod stats;
 
 pub use fit::{
