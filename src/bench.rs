@@ -1,5 +1,5 @@
 //! Benchmarks of the fluid step against a memory-bandwidth roofline measured in the same
-//! process (DESIGN.md §8).
+//! process (docs/design.md §8).
 //!
 //! The probe streams `a[i] = s·b[i]` over arrays far larger than the caches with ordinary
 //! stores, and counts the DRAM traffic it really causes: the read of b, the write-allocate read

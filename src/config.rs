@@ -1,6 +1,6 @@
 //! The run configuration: a TOML file with documented sections, overridable from the command
 //! line (`--set section.key=value`). Unknown keys, wrong types and out-of-range values are
-//! errors that name the key and its line (DESIGN.md §7).
+//! errors that name the key and its line (docs/design.md §7).
 //!
 //! ```toml
 //! [domain]
@@ -151,7 +151,7 @@ pub enum MeshSpec {
     File(String),
 }
 
-/// `[capsule]`: the capsules' geometry and membrane (dimensionless numbers, DESIGN.md §1).
+/// `[capsule]`: the capsules' geometry and membrane (dimensionless numbers, docs/design.md §1).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Capsule {
@@ -296,7 +296,7 @@ fn default_self_mobility_iterations() -> usize {
     DEFAULT_SELF_MOBILITY_ITERATIONS
 }
 
-/// `[contact]`: the capsule–capsule and capsule–wall repulsion (DESIGN.md §3; the paper's
+/// `[contact]`: the capsule–capsule and capsule–wall repulsion (docs/design.md §3; the paper's
 /// §2.2.4): φ_ij = ε̄ [(1/d)² − (1/δ0)²] d̂ for d < δ0.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -1,5 +1,5 @@
 //! The D3Q19 velocity set and the per-cell BGK mathematics: equilibrium, moments and the Guo
-//! forcing term, as small pure functions apart from the loops that apply them (DESIGN.md §2).
+//! forcing term, as small pure functions apart from the loops that apply them (docs/design.md §2).
 //!
 //! Populations are handled *shifted* by their rest weights, f̃_i = f_i − w_i ρ0 with ρ0 = 1
 //! (FluidX3D's "DDF shifting", Lehmann 2022). Every formula below is written for shifted

@@ -2,7 +2,7 @@
 //! lattice-Boltzmann method (D3Q19 BGK + Guo forcing, Skalak membranes, standard-linear-solid
 //! membrane viscosity).
 //!
-//! Physics, units and conventions: `DESIGN.md` (shared) and Guglietta et al. (2023).
+//! Physics, units and conventions: `docs/design.md` and Guglietta et al. (2023).
 
 pub mod analysis;
 pub mod bench;

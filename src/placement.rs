@@ -1,5 +1,5 @@
 //! Where the capsules start: random sequential addition for dilute suspensions, an fcc
-//! lattice for dense ones (DESIGN.md §1; the paper's §3: surfaces at least one lattice spacing
+//! lattice for dense ones (docs/design.md §1; the paper's §3: surfaces at least one lattice spacing
 //! apart, φ = 0.4 is 400 capsules of R = 8 in 128³). Periodic in x and y (minimum-image
 //! distances), bounded by the walls in z.
 

@@ -1,5 +1,5 @@
 //! Shape analysis of a closed membrane (Guglietta et al. 2023 §2.3; Ramanujan & Pozrikidis
-//! 1998; Krüger 2012, thesis; DESIGN.md §5).
+//! 1998; Krüger 2012, thesis; docs/design.md §5).
 //!
 //! * Volume and volume centroid x_c from the decomposition of the enclosed polyhedron into
 //!   tetrahedra (exact for the mesh).

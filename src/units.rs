@@ -1,4 +1,4 @@
-//! Dimensionless inputs → lattice values, in ONE place (DESIGN.md §1).
+//! Dimensionless inputs → lattice values, in ONE place (docs/design.md §1).
 //!
 //! Lattice units: Δx = Δt = 1, ρ0 = 1, c_s² = 1/3. ν = (τ − ½)/3, μ = ρ0 ν. Walls at
 //! z = −½ and z = Nz − ½, gap H = Nz, wall speeds ±U_w with U_w = γ̇H/2 (top wall +x).
@@ -255,7 +255,10 @@ mod tests {
         let (one_sm, e_sm) = tm(sm);
         let (many_sm, _) = tm(&format!("{sm}{susp}"));
         assert!((e_one - MAXWELL_STABILITY_CAP).abs() < 1e-12, "{e_one}");
-        assert!(one_ex > 0.06 && many_ex > 5.0 * one_ex, "{one_ex} {many_ex}");
+        assert!(
+            one_ex > 0.06 && many_ex > 5.0 * one_ex,
+            "{one_ex} {many_ex}"
+        );
         assert!((one_sm - MAXWELL_TARGET_TM_SHEAR).abs() < 1e-12, "{one_sm}");
         assert!((many_sm - one_sm).abs() < 1e-12, "{many_sm}");
         assert!(e_sm > 0.2 && e_sm < 0.22, "E_M/μ = {e_sm}");

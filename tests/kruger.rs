@@ -1,4 +1,4 @@
-//! Small-deformation validation (Krüger, Varnik & Raabe 2011; DESIGN.md §1): a Skalak C = 1
+//! Small-deformation validation (Krüger, Varnik & Raabe 2011; docs/design.md §1): a Skalak C = 1
 //! capsule at Ca = 0.01 in simple shear approaches D = 25/4·Ca and θ = π/4 − 6.06 Ca as the
 //! resolution grows. Long (minutes): run with
 //! `cargo test --release --test kruger -- --ignored --nocapture`.

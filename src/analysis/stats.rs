@@ -1,4 +1,4 @@
-//! Capsule averages and steady values, `DESIGN.md` §5 "Averages" and issue 4's `summary.json`:
+//! Capsule averages and steady values, `docs/design.md` §5 "Averages" and issue 4's `summary.json`:
 //!
 //! - ⟨A⟩ over N capsules with error bar err = std/√N, std the sample standard deviation
 //!   (N − 1 in the denominator), as in Guglietta et al. (2023). For N = 1 the error is 0 by

@@ -1,4 +1,4 @@
-//! Capsule–capsule and capsule–wall repulsion (DESIGN.md §3; the paper's §2.2.4, after Aouane
+//! Capsule–capsule and capsule–wall repulsion (docs/design.md §3; the paper's §2.2.4, after Aouane
 //! et al. 2021): nodes i, j of different capsules closer than δ0 repel with
 //!
 //! ```text

@@ -1,6 +1,6 @@
 //! The fluid: D3Q19 BGK lattice Boltzmann with Guo forcing, periodic in x and y, bounded in z
 //! by half-way bounce-back walls moving tangentially (Ladd 1994), or periodic in z.
-//! DESIGN.md §2; the paper's §2.1.
+//! docs/design.md §2; the paper's §2.1.
 //!
 //! **Scheme.** Two streaming patterns ([`Streaming`]), fused with the collision and giving the
 //! same numbers (bitwise, see `tests.rs`):
@@ -213,7 +213,7 @@ impl<S: Storage> Fluid<S> {
 
     /// The velocity of the last step at cell `idx`: the kept value in a forced row, else
     /// [`Self::velocity`] (equal to it up to rounding: both are u = (Σ c f + F/2)/ρ of the
-    /// step, DESIGN.md §2).
+    /// step, docs/design.md §2).
     #[inline]
     pub fn step_velocity(&self, idx: usize) -> [f64; 3] {
         self.step_velocity_in_row(idx / self.nx, idx % self.nx)

@@ -1,4 +1,4 @@
-//! Exact-solution and conservation tests of the fluid core (DESIGN.md §2).
+//! Exact-solution and conservation tests of the fluid core (docs/design.md §2).
 
 use super::*;
 

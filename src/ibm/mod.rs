@@ -1,4 +1,4 @@
-//! Immersed-boundary coupling (DESIGN.md §4; the paper's eq. (ibm_force_d)): spreading nodal
+//! Immersed-boundary coupling (docs/design.md §4; the paper's eq. (ibm_force_d)): spreading nodal
 //! forces onto the lattice, F(x) = Σ_i φ_i Δ(x_i − x), and interpolating the fluid velocity
 //! back, u(x_i) = Σ_x u(x) Δ(x_i − x), with the same kernel.
 //!

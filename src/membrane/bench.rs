@@ -1,5 +1,5 @@
 //! Benchmark of the membrane force pass (elastic + viscous + volume) and of the shape analysis
-//! (DESIGN.md §8; issue 3): `capsules` icosphere capsules of frequency `subdivisions`
+//! (docs/design.md §8; issue 3): `capsules` icosphere capsules of frequency `subdivisions`
 //! (n = 11: 2420 faces), on the current rayon pool. The CLI exposes it as
 //! `capsflow bench --membrane`; set the thread count with `RAYON_NUM_THREADS` or a local pool.
 

@@ -1,5 +1,5 @@
 //! All capsules of a run: flat node arrays, per-capsule ranges, shared reference topology, and
-//! the parallel, thread-count-independent membrane force pass (DESIGN.md §3, §6).
+//! the parallel, thread-count-independent membrane force pass (docs/design.md §3, §6).
 //!
 //! Layout: node positions of every capsule in one `Vec<[f64; 3]>`, capsule c owning nodes
 //! `node_range(c)`; two force arrays of the same length, **elastic** (hyperelastic law + volume
@@ -70,7 +70,7 @@ pub enum LawKind {
 pub struct MembraneParams {
     /// Elastic law.
     pub law: LawKind,
-    /// Shear modulus k_S (Krüger convention, DESIGN.md §1).
+    /// Shear modulus k_S (Krüger convention, docs/design.md §1).
     pub k_s: f64,
     /// Area-dilatation modulus k_α (Skalak only).
     pub k_alpha: f64,

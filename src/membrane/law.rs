@@ -1,5 +1,5 @@
 //! Membrane constitutive laws and the one routine that turns a first Piola–Kirchhoff stress
-//! into nodal forces (DESIGN.md §3).
+//! into nodal forces (docs/design.md §3).
 //!
 //! **Kinematics of one face** (linear triangle, reference data [`FaceRef`]): with current corner
 //! positions x_i,

@@ -1,5 +1,5 @@
 //! Membrane viscosity as a standard linear solid (Li & Zhang 2019; Guglietta et al. 2023 §2.2;
-//! DESIGN.md §3).
+//! docs/design.md §3).
 //!
 //! A pure Kelvin–Voigt dashpot σ_v = 2μ_m e (μ_s = μ_d = μ_m, e the surface rate of strain)
 //! coupled explicitly to LB is unstable at large μ_m. An artificial spring E_M in series with the

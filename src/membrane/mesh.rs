@@ -6,7 +6,7 @@
 //! normal (x_b − x_a) × (x_c − x_a) pointing outward, i.e. a positive enclosed volume
 //! V = Σ_f x_a · (x_b × x_c) / 6.
 //!
-//! The default mesh is the geodesic icosphere of DESIGN.md §3 and Guglietta et al. (2023) §2.3:
+//! The default mesh is the geodesic icosphere of docs/design.md §3 and Guglietta et al. (2023) §2.3:
 //! each of the 20 faces of an icosahedron is split into n² triangles and the new vertices are
 //! projected radially onto the sphere, which gives 10n² + 2 vertices and 20n² faces
 //! (n = 11: 1212 nodes, 2420 faces, the paper's mesh).

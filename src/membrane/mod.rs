@@ -1,6 +1,6 @@
 //! Capsule membranes: mesh, reference geometry, elastic and viscous laws, volume penalty.
 //!
-//! Physics and conventions: DESIGN.md §1 (modulus convention: Krüger's k_S = 3 G_s) and §3;
+//! Physics and conventions: docs/design.md §1 (modulus convention: Krüger's k_S = 3 G_s) and §3;
 //! Guglietta et al. (2023) §2.2. Module map:
 //!
 //! * [`mesh`]: [`Mesh`], geodesic icosphere, validation ([`MeshError`]); [`mesh_io`]: OFF, OBJ,

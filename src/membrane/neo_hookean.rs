@@ -1,6 +1,6 @@
 //! Neo-Hookean (zero-thickness, incompressible-bulk) membrane law, strain-softening, with the
 //! same small-strain moduli as Skalak with C = 1 (Ramanujan & Pozrikidis 1998; Barthès-Biesel,
-//! Diaz & Dhenin 2002; DESIGN.md §3):
+//! Diaz & Dhenin 2002; docs/design.md §3):
 //!
 //!   w = k_S/6 (I1 − 1 + 1/(I2 + 1)),
 //!

@@ -1,5 +1,5 @@
 //! Reference (stress-free) geometry of a membrane, built from the mesh as given
-//! (DESIGN.md §3: the reference state is the mesh as built, V0 is the mesh's own volume, not
+//! (docs/design.md §3: the reference state is the mesh as built, V0 is the mesh's own volume, not
 //! 4πR³/3, which would pre-stress it).
 //!
 //! For each triangle with reference corners X_0, X_1, X_2 a local orthonormal frame is chosen:

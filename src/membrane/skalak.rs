@@ -1,5 +1,5 @@
 //! Skalak membrane law in Krüger's convention (Skalak et al. 1973; Krüger, Varnik & Raabe 2011;
-//! Guglietta et al. 2023, eq. 2.4; DESIGN.md §1 and §3):
+//! Guglietta et al. 2023, eq. 2.4; docs/design.md §1 and §3):
 //!
 //!   w = k_S/12 (I1² + 2 I1 − 2 I2) + k_α/12 I2²,
 //!

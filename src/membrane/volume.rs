@@ -1,5 +1,5 @@
 //! Volume and global-area penalties (Krüger 2012, thesis §3.4; Guglietta et al. 2023 §2.2;
-//! DESIGN.md §3).
+//! docs/design.md §3).
 //!
 //! * Volume: W_V = k_V (V − V0)²/(2 V0), V = Σ_f (x_a − o)·((x_b − o) × (x_c − o))/6 for any
 //!   fixed o (here the capsule's first node, to limit round-off far from the origin). Then

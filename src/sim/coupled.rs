@@ -1,4 +1,4 @@
-//! The coupled IB-LB time step (DESIGN.md §4):
+//! The coupled IB-LB time step (docs/design.md §4):
 //!
 //! 1. membrane forces from the current node positions (elastic + viscous) and contact forces
 //!    (node–node between capsules, node–wall; [`crate::contact`]);
@@ -286,7 +286,7 @@ impl Coupled {
     }
 
     /// Stresslets of capsule c about `centroid`, S = −Σ_i (x_i − x_c) ⊗ φ_i symmetrised
-    /// (DESIGN.md §5; Batchelor 1970), separately for the elastic (membrane law and volume
+    /// (docs/design.md §5; Batchelor 1970), separately for the elastic (membrane law and volume
     /// penalty), viscous (Maxwell branch) and contact forces of the last force pass.
     pub fn stresslets(&self, c: usize, centroid: [f64; 3]) -> Stresslets {
         let r = self.capsules.node_range(c);

@@ -1,10 +1,10 @@
-//! Many capsules at once (issue 5; the paper's §3 and §4.2, DESIGN.md §5): where they start,
+//! Many capsules at once (issue 5; the paper's §3 and §4.2, docs/design.md §5): where they start,
 //! and the suspension's observables — the particle stress from the stresslets, split into its
 //! elastic, viscous and contact parts, the relative viscosity from it and, independently, from
 //! the wall shear stress, and the smallest gap between capsules — one row of
 //! `suspension.csv` per output time, and their steady values for `summary.json`.
 //!
-//! Stresses (Batchelor 1970; DESIGN.md §5): the stresslet of capsule c is
+//! Stresses (Batchelor 1970; docs/design.md §5): the stresslet of capsule c is
 //! S_c = −Σ_i (x_i − x_c) ⊗ φ_i (symmetrised) over the forces φ_i its nodes exert on the fluid,
 //! and the particle stress is Σ^p = Σ_c S_c / V with V = Nx Ny Nz the fluid volume. In simple
 //! shear the relative viscosity is μ_r = 1 + Σ^p_xz/(μγ̇). Because the IB capsule's inside is
