@@ -1,5 +1,5 @@
 //! Transient fit of the Taylor deformation: the damped-oscillator response of Guglietta et al.
-//! (2023), Eq. (eq:fit), `DESIGN.md` §5 "Transient fit":
+//! (2023), Eq. (eq:fit), `docs/design.md` §5 "Transient fit":
 //!
 //! ```text
 //! D(t) = D̄ [1 − exp(−t/t_L) cos(ω t)],        t already in units of t* = μR/k_S
@@ -62,6 +62,72 @@ impl TransientFit {
 /// D̄ [1 − exp(−t/t_L) cos(ω t)].
 pub fn transient_model(t: f64, d_bar: f64, t_l: f64, omega: f64) -> f64 {
     d_bar * (1.0 - (-t / t_l).exp() * (omega * t).cos())
+}
+
+/// Largest relative error of D̄ and of t_L for a fit to be reported as converged.
+pub const MAX_RELATIVE_ERROR: [f64; 2] = [0.1, 0.5];
+
+/// Largest |D(0)|/D̄ for which the model's D(0) = 0 holds.
+pub const MAX_START_DEFORMATION: f64 = 0.1;
+
+/// The reasons not to trust a fit of D(t) sampled at `times` (units of t*), empty when there
+/// are none: Levenberg–Marquardt did not meet its tolerance (or t_L sits on its bound); an
+/// error is not finite; D̄ or t_L has a relative error above [`MAX_RELATIVE_ERROR`]; ω is
+/// uncertain by more than half a turn over the run (σ_ω·T > π); the loading time exceeds the
+/// run (t_L > T), so D̄ is an extrapolation; or the capsule did not start spherical
+/// (|D(0)| > 0.1 D̄: the model assumes D(0) = 0).
+pub fn doubts(f: &TransientFit, times: &[f64], values: &[f64]) -> Vec<String> {
+    let mut out = Vec::new();
+    if !f.converged {
+        out.push("Levenberg–Marquardt did not meet its tolerance (or t_L is at its bound)".into());
+    }
+    let errs = [f.d_bar_err, f.t_l_err, f.omega_err];
+    if errs.iter().any(|e| !e.is_finite()) {
+        out.push(format!("an error is not finite: {errs:?}"));
+    }
+    let (lo, hi) = times
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &t| {
+            (a.min(t), b.max(t))
+        });
+    let span = hi - lo;
+    for (name, v, e, max) in [
+        ("D̄", f.d_bar, f.d_bar_err, MAX_RELATIVE_ERROR[0]),
+        ("t_L", f.t_l, f.t_l_err, MAX_RELATIVE_ERROR[1]),
+    ] {
+        if e > max * v.abs() {
+            out.push(format!(
+                "{name} = {v:.4} ± {e:.2e}: relative error above {:.0} %",
+                100.0 * max
+            ));
+        }
+    }
+    if f.omega_err * span > std::f64::consts::PI {
+        out.push(format!(
+            "ω = {:.4} ± {:.2e}: uncertain by more than half a turn over the run ({span:.3} t*)",
+            f.omega, f.omega_err
+        ));
+    }
+    if f.t_l > span {
+        out.push(format!(
+            "t_L = {:.4} exceeds the run ({span:.3} t*): the loading is not resolved and D̄ is an extrapolation",
+            f.t_l
+        ));
+    }
+    let first = times
+        .iter()
+        .zip(values)
+        .min_by(|a, b| a.0.total_cmp(b.0))
+        .map(|(_, &v)| v);
+    if let Some(d0) = first {
+        if d0.abs() > MAX_START_DEFORMATION * f.d_bar.abs() {
+            out.push(format!(
+                "D(0) = {d0:.4} against D̄ = {:.4}: the capsule does not start spherical, and the model assumes D(0) = 0",
+                f.d_bar
+            ));
+        }
+    }
+    out
 }
 
 /// Why a fit could not be made.
@@ -539,6 +605,42 @@ mod tests {
         (0.15, 0.6, 0.0),
         (0.3, 4.0, 2.5),
     ];
+
+    /// A good fit has no doubts; each failure the issue named gives its reason: a run shorter
+    /// than its loading time, a capsule that starts deformed, absurd errors.
+    #[test]
+    fn fit_doubts_name_each_reason() {
+        let t = times(200, 10.0);
+        let d: Vec<f64> = t
+            .iter()
+            .map(|&x| transient_model(x, 0.1, 1.0, 0.8))
+            .collect();
+        let f = fit_transient(&t, &d).unwrap();
+        assert!(doubts(&f, &t, &d).is_empty(), "{:?}", doubts(&f, &t, &d));
+        // the same capsule cut at 0.5 t*: t_L = 1 is beyond the run
+        let (ts, ds) = (&t[..11], &d[..11]);
+        let g = fit_transient(ts, ds).unwrap();
+        let why = doubts(&g, ts, ds);
+        assert!(why.iter().any(|w| w.contains("exceeds the run")), "{why:?}");
+        // a capsule that starts at D = 0.5 and relaxes
+        let e: Vec<f64> = t.iter().map(|&x| 0.1 + 0.4 * (-x).exp()).collect();
+        if let Ok(h) = fit_transient(&t, &e) {
+            let why = doubts(&h, &t, &e);
+            assert!(why.iter().any(|w| w.contains("start spherical")), "{why:?}");
+        }
+        // errors far beyond the values
+        let mut bad = f;
+        bad.t_l_err = 124.0;
+        bad.omega_err = 1e11;
+        let why = doubts(&bad, &t, &d);
+        assert!(why.iter().any(|w| w.starts_with("t_L")), "{why:?}");
+        assert!(why.iter().any(|w| w.starts_with("ω")), "{why:?}");
+        bad.converged = false;
+        bad.d_bar_err = f64::NAN;
+        let why = doubts(&bad, &t, &d);
+        assert!(why.iter().any(|w| w.contains("Levenberg")));
+        assert!(why.iter().any(|w| w.contains("not finite")));
+    }
 
     fn times(n: usize, t_end: f64) -> Vec<f64> {
         (0..n).map(|k| t_end * k as f64 / (n - 1) as f64).collect()

@@ -1,4 +1,4 @@
-//! Analysis of the capsule observables (`DESIGN.md` §5): the damped-oscillator fit of the
+//! Analysis of the capsule observables (`docs/design.md` §5): the damped-oscillator fit of the
 //! transient deformation, capsule averages with error bars, steady values, and the plot of
 //! D(t/t*) with its fit (the paper's Fig. 2), the paper's figures from a sweep, and the
 //! small-deformation theory of a viscoelastic capsule.
@@ -10,7 +10,7 @@ pub mod small_deformation;
 pub mod stats;
 
 pub use fit::{
-    fit_transient, fit_transient_with, transient_model, FitError, FitOptions, TransientFit,
+    doubts, fit_transient, fit_transient_with, transient_model, FitError, FitOptions, TransientFit,
 };
 pub use plot::{
     plot_deformation, plot_deformation_with, DeformationSeries, PlotError, PlotFiles, PlotOptions,

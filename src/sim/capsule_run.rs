@@ -1,6 +1,6 @@
 //! A run with capsules: builds them from `[capsule]`, advances the coupled step, writes
 //! `capsules.csv`, membrane and fluid VTK series, `summary.json`, and at the end the transient
-//! fit (`fit.csv`, the D(t) plot), DESIGN.md §5 and §7.
+//! fit (`fit.csv`, the D(t) plot), docs/design.md §5 and §7.
 
 use crate::analysis::{self, capsule_average, steady_value, Average};
 use crate::config::{BoundaryZ, Law, Loaded, MeshSpec};
@@ -334,6 +334,7 @@ pub fn run_capsules_from(
                     .with_context(|| format!("creating output folder {}", dir.display()))?;
                 warn_maxwell(&d);
             }
+            crate::sim::clear_previous_run(dir, opts.quiet)?;
             write_resolved(dir, l, &d)?;
             (
                 FluidOutput::create(dir, &d, &*sys.fluid)?,
@@ -638,6 +639,12 @@ fn write_summary(l: &Loaded, d: &Derived, dir: &Path, n: usize, v0: f64, wall: f
 /// `capsflow fit DIR`: the damped-oscillator fit of D(t/t*) per capsule and of the capsule
 /// average, written to `fit.csv`, merged into `summary.json`, plotted as `fit.png`/`fit.svg`.
 /// Returns the JSON object of the fit.
+///
+/// `converged` in all three means a fit to trust: Levenberg–Marquardt met its tolerance and
+/// [`analysis::doubts`] found nothing (sane errors, t_L within the run, a spherical start);
+/// otherwise `fit_doubts` lists why. A fit that cannot be made at all (a run too short for
+/// three parameters) is not an error of the run: `summary.json` then has `converged: false`,
+/// the fitted values null and the reason in `fit_error`, and `fit.png` shows the data alone.
 pub fn fit_run(dir: &Path, quiet: bool) -> Result<serde_json::Value> {
     let series = read_capsules_csv(&dir.join("capsules.csv"))?;
     let k = series
@@ -659,22 +666,33 @@ pub fn fit_run(dir: &Path, quiet: bool) -> Result<serde_json::Value> {
             "converged",
         ],
     )?;
+    // one fit: its values (NaN where none could be made), whether to trust it, and why not
+    let assess = |times: &[f64], values: &[f64]| match analysis::fit_transient(times, values) {
+        Ok(f) => {
+            let why = analysis::doubts(&f, times, values);
+            (Some(f), why.is_empty(), why, None)
+        }
+        Err(e) => (None, false, Vec::new(), Some(e.to_string())),
+    };
+    let row = |c: f64, f: &Option<analysis::TransientFit>, ok: bool| -> [f64; 9] {
+        let v = |g: fn(&analysis::TransientFit) -> f64| f.as_ref().map_or(f64::NAN, g);
+        [
+            c,
+            v(|f| f.d_bar),
+            v(|f| f.d_bar_err),
+            v(|f| f.t_l),
+            v(|f| f.t_l_err),
+            v(|f| f.omega),
+            v(|f| f.omega_err),
+            v(|f| f.residual_rms),
+            ok as u8 as f64,
+        ]
+    };
     let mut per = Vec::new();
     for c in 0..series.times.len() {
-        let f = analysis::fit_transient(&series.times[c], &series.columns[c][k])
-            .with_context(|| format!("fitting D(t) of capsule {c}"))?;
-        csv.row(&[
-            c as f64,
-            f.d_bar,
-            f.d_bar_err,
-            f.t_l,
-            f.t_l_err,
-            f.omega,
-            f.omega_err,
-            f.residual_rms,
-            f.converged as u8 as f64,
-        ])?;
-        per.push(f);
+        let (f, ok, _, _) = assess(&series.times[c], &series.columns[c][k]);
+        csv.row(&row(c as f64, &f, ok))?;
+        per.push((f, ok));
     }
     // The capsule-averaged D(t) (all capsules share the output times).
     let times = series.times[0].clone();
@@ -683,30 +701,28 @@ pub fn fit_run(dir: &Path, quiet: bool) -> Result<serde_json::Value> {
             series.columns.iter().map(|cols| cols[k][i]).sum::<f64>() / series.columns.len() as f64
         })
         .collect();
-    let avg =
-        analysis::fit_transient(&times, &mean).context("fitting the capsule-averaged D(t)")?;
-    csv.row(&[
-        -1.0,
-        avg.d_bar,
-        avg.d_bar_err,
-        avg.t_l,
-        avg.t_l_err,
-        avg.omega,
-        avg.omega_err,
-        avg.residual_rms,
-        avg.converged as u8 as f64,
-    ])?;
-    let pick = |g: fn(&analysis::TransientFit) -> f64| -> Result<Average> {
-        Ok(capsule_average(&per.iter().map(g).collect::<Vec<_>>())?)
+    let (avg, avg_ok, avg_doubts, avg_error) = assess(&times, &mean);
+    csv.row(&row(-1.0, &avg, avg_ok))?;
+    let fitted: Vec<&analysis::TransientFit> = per.iter().filter_map(|(f, _)| f.as_ref()).collect();
+    let pick = |g: fn(&analysis::TransientFit) -> f64| -> serde_json::Value {
+        if fitted.is_empty() {
+            return serde_json::Value::Null;
+        }
+        capsule_average(&fitted.iter().map(|f| g(f)).collect::<Vec<_>>())
+            .ok()
+            .and_then(|a| serde_json::to_value(a).ok())
+            .unwrap_or(serde_json::Value::Null)
     };
+    let num = |g: fn(&analysis::TransientFit) -> f64| avg.as_ref().map(g);
     let fit = json!({
-        "D_bar": avg.d_bar, "D_bar_err": avg.d_bar_err,
-        "t_L": avg.t_l, "t_L_err": avg.t_l_err,
-        "omega": avg.omega, "omega_err": avg.omega_err,
-        "residual_rms": avg.residual_rms, "converged": avg.converged,
+        "D_bar": num(|f| f.d_bar), "D_bar_err": num(|f| f.d_bar_err),
+        "t_L": num(|f| f.t_l), "t_L_err": num(|f| f.t_l_err),
+        "omega": num(|f| f.omega), "omega_err": num(|f| f.omega_err),
+        "residual_rms": num(|f| f.residual_rms), "converged": avg_ok,
+        "fit_doubts": avg_doubts, "fit_error": avg_error,
         "per_capsule": {
-            "D_bar": pick(|f| f.d_bar)?, "t_L": pick(|f| f.t_l)?, "omega": pick(|f| f.omega)?,
-            "N": per.len(), "converged": per.iter().filter(|f| f.converged).count(),
+            "D_bar": pick(|f| f.d_bar), "t_L": pick(|f| f.t_l), "omega": pick(|f| f.omega),
+            "N": per.len(), "converged": per.iter().filter(|(_, ok)| *ok).count(),
         },
     });
     let summary_path = dir.join("summary.json");
@@ -729,14 +745,19 @@ pub fn fit_run(dir: &Path, quiet: bool) -> Result<serde_json::Value> {
         },
         times,
         values: mean,
-        fit: Some(avg),
+        fit: avg,
     }];
     analysis::plot_deformation(&plot, &dir.join("fit")).context("plotting D(t)")?;
     if !quiet {
-        eprintln!(
-            "fit: D_bar = {:.5} ± {:.1e}, t_L = {:.4} ± {:.1e}, omega = {:.4} ± {:.1e} (residual {:.1e})",
-            avg.d_bar, avg.d_bar_err, avg.t_l, avg.t_l_err, avg.omega, avg.omega_err, avg.residual_rms
-        );
+        match (&avg, &avg_error) {
+            (Some(a), _) => eprintln!(
+                "fit: D_bar = {:.5} ± {:.1e}, t_L = {:.4} ± {:.1e}, omega = {:.4} ± {:.1e} (residual {:.1e}){}",
+                a.d_bar, a.d_bar_err, a.t_l, a.t_l_err, a.omega, a.omega_err, a.residual_rms,
+                if avg_ok { String::new() } else { format!("; not converged: {}", avg_doubts.join("; ")) }
+            ),
+            (None, Some(e)) => eprintln!("fit: not done: {e}"),
+            (None, None) => {}
+        }
     }
     Ok(fit)
 }

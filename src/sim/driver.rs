@@ -273,6 +273,22 @@ pub fn resume(dir: &Path, opts: &RunOptions) -> Result<Outcome> {
         &[],
     )
     .map_err(anyhow::Error::from)?;
+    // a finished run stays as it is: nothing to continue, and its outputs (and wall-clock
+    // time) are not rewritten
+    let steps = crate::units::Derived::from_config(&loaded.config).steps;
+    let summary_steps = std::fs::read_to_string(dir.join("summary.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["steps"].as_u64());
+    if ck.step >= steps || summary_steps == Some(steps) {
+        if crate::parallel::is_root() {
+            eprintln!(
+                "{}: already complete ({steps} steps); nothing changed",
+                dir.display()
+            );
+        }
+        return Ok(Outcome::Finished);
+    }
     let base = PathBuf::from(&ck.base);
     if loaded.config.capsule.is_some() {
         super::capsule_run::run_capsules_from(&loaded, dir, &base, Some(ck), opts)

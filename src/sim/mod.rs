@@ -72,6 +72,54 @@ pub fn build_fluid_in(
     Ok(fl)
 }
 
+/// What a run writes into its folder. A fresh run removes these first, so that nothing of an
+/// earlier run into the same folder (its snapshots above all, which `render` would draw) is
+/// mixed with the new run's outputs; anything else in the folder is left alone.
+pub const OWNED_OUTPUTS: [&str; 13] = [
+    "vtk",
+    "checkpoints",
+    "diagnostic",
+    "capsules.csv",
+    "suspension.csv",
+    "fluid.csv",
+    "fit.csv",
+    "fit.png",
+    "fit.svg",
+    "summary.json",
+    "membranes.pvd",
+    "fluid.pvd",
+    "config.resolved.toml",
+];
+
+/// Removes an earlier run's [`OWNED_OUTPUTS`] from `dir` (root rank only) and says so unless
+/// `quiet`. Returns the names removed.
+pub fn clear_previous_run(dir: &Path, quiet: bool) -> Result<Vec<&'static str>> {
+    if !is_root() {
+        return Ok(Vec::new());
+    }
+    let mut removed = Vec::new();
+    for name in OWNED_OUTPUTS {
+        let p = dir.join(name);
+        let gone = if p.is_dir() {
+            std::fs::remove_dir_all(&p)
+        } else if p.exists() {
+            std::fs::remove_file(&p)
+        } else {
+            continue;
+        };
+        gone.with_context(|| format!("removing the earlier run's {}", p.display()))?;
+        removed.push(name);
+    }
+    if !removed.is_empty() && !quiet {
+        eprintln!(
+            "note: {} held an earlier run; removed its {} (use `resume` to continue a run instead)",
+            dir.display(),
+            removed.join(", ")
+        );
+    }
+    Ok(removed)
+}
+
 /// Writes `config.resolved.toml`: every input (after overrides), the whole configuration with
 /// every default filled in, and every derived value.
 pub fn write_resolved(dir: &Path, l: &Loaded, d: &Derived) -> Result<()> {
@@ -228,6 +276,7 @@ pub fn run_fluid_from(
                 std::fs::create_dir_all(dir)
                     .with_context(|| format!("creating output folder {}", dir.display()))?;
             }
+            clear_previous_run(dir, opts.quiet)?;
             write_resolved(dir, l, &d)?;
             (FluidOutput::create(dir, &d, &*fl)?, 0)
         }
