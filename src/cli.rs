@@ -112,12 +112,12 @@ pub enum Command {
     },
     /// Picture the membranes of a run at a snapshot: side views in the yz- and xz-planes (PNG).
     Render {
-        /// The run's output folder (with vtk/membranes_<step>.vtp).
+        /// The run's output folder (with vtk/membranes_STEP.vtp).
         dir: PathBuf,
         /// The snapshot's step (default: the newest).
         #[arg(long)]
         step: Option<u64>,
-        /// The PNG file (default DIR/membranes_<step>.png).
+        /// The PNG file (default DIR/membranes_STEP.png).
         #[arg(long)]
         out: Option<PathBuf>,
         /// Height of each view in pixels.

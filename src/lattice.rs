@@ -77,7 +77,7 @@ pub const W: [f64; Q] = [
     W0, W1, W1, W1, W1, W1, W1, W2, W2, W2, W2, W2, W2, W2, W2, W2, W2, W2, W2,
 ];
 
-/// Index of the opposite velocity, c_OPP[i] = −c_i.
+/// Index of the opposite velocity, `c_OPP[i]` = −c_i.
 pub const OPP: [usize; Q] = [
     0, 2, 1, 4, 3, 6, 5, 8, 7, 10, 9, 12, 11, 14, 13, 16, 15, 18, 17,
 ];

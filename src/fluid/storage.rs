@@ -115,7 +115,7 @@ pub trait Storage: Copy + Send + Sync + Default + 'static {
     /// The value of `BYTES` little-endian bytes.
     fn read_le(b: &[u8]) -> Self;
 
-    /// Stores one 64-byte cache line of values at `p` (`v.len()` = 64 / size_of::<Self>():
+    /// Stores one 64-byte cache line of values at `p` (`v.len()` = `64 / size_of::<Self>()`:
     /// 8 f64 or 16 f32) bypassing the caches (non-temporal stores) where the CPU has them, so
     /// the destination lattice is written without first being read (no write-allocate) and
     /// the hardware prefetchers only have the 19 read streams to follow. Values are rounded

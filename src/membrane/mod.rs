@@ -5,14 +5,14 @@
 //!
 //! * [`mesh`]: [`Mesh`], geodesic icosphere, validation ([`MeshError`]); [`mesh_io`]: OFF, OBJ,
 //!   STL, PLY readers, OFF/OBJ writers.
-//! * [`reference`]: per-face A0 and ∇₀N_i, V0, A0 of the mesh as given.
+//! * [`reference`](mod@reference): per-face A0 and ∇₀N_i, V0, A0 of the mesh as given.
 //! * [`law`]: the [`ElasticLaw`] trait, face kinematics (F, C, invariants) and the one routine
 //!   P → nodal forces; laws in [`skalak`] and [`neo_hookean`].
 //! * [`maxwell_viscosity`]: the standard-linear-solid membrane viscosity (Maxwell branch).
 //! * [`self_mobility`]: the semi-implicit node move of the membrane viscosity.
 //! * [`volume`]: volume and global-area penalties.
 //! * [`capsules`]: all capsules in flat arrays and the parallel, deterministic force pass.
-//! * [`bench`]: timing of the force pass and the shape analysis.
+//! * [`bench`](mod@bench): timing of the force pass and the shape analysis.
 //! * [`tensor`]: the small 2×2 / 3×2 tensors used per face.
 
 pub mod bench;

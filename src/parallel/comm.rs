@@ -1,5 +1,5 @@
 //! What the distributed run needs from its transport, and two transports: MPI (feature `mpi`,
-//! [`super::mpi_comm`]) and in-process ranks on threads ([`ThreadComm`]), which run the same
+//! `mpi_comm`) and in-process ranks on threads ([`ThreadComm`]), which run the same
 //! decomposition, halo exchange and reductions in one process, so that the default test suite
 //! checks the distributed algorithm without MPI installed.
 //!
