@@ -354,8 +354,14 @@ pub struct Source {
 impl Source {
     /// "line N of FILE" for a dotted key, "--set KEY" if it came from the command line.
     pub fn locate(&self, key: &str) -> String {
-        if self.overridden.iter().any(|k| k == key) {
-            return format!("from --set {key}");
+        // the key itself, or a section that a --set key lies in (an unknown `--set bogus.key`
+        // is reported at `bogus`)
+        if let Some(k) = self
+            .overridden
+            .iter()
+            .find(|k| *k == key || k.starts_with(&format!("{key}.")))
+        {
+            return format!("from --set {k}");
         }
         let (section, leaf) = match key.rsplit_once('.') {
             Some((s, l)) => (s, l),

@@ -1,4 +1,23 @@
+/// A closed pipe on stdout (`capsflow bench | head -1`) ends the program as a SIGPIPE would
+/// (status 128 + 13), without a panic message; every other panic is reported as usual.
+fn quiet_on_broken_pipe() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let p = info.payload();
+        let msg = p
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| p.downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if msg.starts_with("failed printing to stdout") && msg.contains("Broken pipe") {
+            std::process::exit(141);
+        }
+        default(info)
+    }));
+}
+
 fn main() {
+    quiet_on_broken_pipe();
     // With the feature `mpi`, every process initialises MPI; a launch on several ranks
     // (`mpirun -np K capsflow run ...`) makes the run distributed. An error on any rank ends
     // them all (the others would wait forever in the next collective).

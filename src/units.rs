@@ -54,6 +54,40 @@ pub fn auto_maxwell_modulus(mu: f64, mu_m: f64, shear_rate: f64, k_s: f64, cap: 
     }
 }
 
+/// Most steps a run (or one of its output intervals) may take: beyond it a step count does
+/// not fit the outputs' integers, and no run of this code would end.
+pub const MAX_STEPS: f64 = 1e15;
+
+/// An error naming the `[run]` key whose step count is beyond [`MAX_STEPS`] (for example a
+/// `run.duration` of 10³⁰ t*), or `Ok`.
+pub fn check_step_counts(c: &Config, d: &Derived) -> Result<(), String> {
+    let per = match (&d.capsule, c.run.duration.is_some()) {
+        (Some(cd), true) => cd.t_star,
+        _ => 1.0,
+    };
+    let unit = if c.run.duration.is_some() {
+        " t*"
+    } else {
+        " steps"
+    };
+    let keys = [
+        ("run.duration", c.run.duration.unwrap_or(0.0)),
+        ("run.steps", c.run.steps.map_or(0.0, |s| s as f64 / per)),
+        ("run.output_every", c.run.output_every),
+        ("run.vtk_every", c.run.vtk_every),
+        ("run.checkpoint_every", c.run.checkpoint_every),
+    ];
+    for (key, v) in keys {
+        let steps = v * per;
+        if steps.is_nan() || steps > MAX_STEPS {
+            return Err(format!(
+                "{key} = {v}{unit} is {steps:.3e} steps; at most {MAX_STEPS:.0e} steps are allowed"
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Shear rate γ̇ implied by a configuration (0 when none is imposed).
 pub fn shear_rate_of(c: &Config) -> f64 {
     let nu = (c.domain.tau - 0.5) / 3.0;

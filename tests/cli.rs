@@ -79,6 +79,23 @@ fn each_configuration_error_names_its_key() {
             &[],
             &["domain.streaming", "line 4", "`two-lattice`", "`aa`"],
         ),
+        // an unknown section from --set names the --set, not the file
+        (
+            GOOD,
+            &["--set", "bogus.key=1"],
+            &["from --set bogus.key", "unknown field `bogus`"],
+        ),
+        (
+            GOOD,
+            &["--set", "domain.tau=abc"],
+            &["from --set domain.tau", "expected f64"],
+        ),
+        // a step count beyond any run names its key
+        (
+            GOOD,
+            &["--set", "run.steps=9000000000000000000"],
+            &["run.steps", "at most 1e15 steps"],
+        ),
     ];
     for (text, extra, needles) in cases {
         let out = run_with(&dir, text, extra);
@@ -172,4 +189,73 @@ fn bench_prints_json() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("two-lattice") && err.contains("aa"), "{err}");
+}
+
+/// Bad capsule inputs: each names the key, says what is wrong once, and a closed pipe ends
+/// `bench` without a panic.
+#[test]
+fn capsule_input_errors_say_what_is_wrong_once() {
+    let dir = tmpdir("capsule-errors");
+    let quick = concat!(env!("CARGO_MANIFEST_DIR"), "/examples/quick_capsule.toml");
+    let short_off = dir.join("short.off");
+    std::fs::write(
+        &short_off,
+        "OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 1 2\n",
+    )
+    .unwrap();
+    let mesh = format!("capsule.mesh={:?}", short_off.to_str().unwrap());
+    let cases: Vec<(Vec<String>, Vec<&str>)> = vec![
+        (
+            vec!["run.duration=1e30".into()],
+            vec!["run.duration = 1", "t* is 6.000e32 steps", "at most 1e15"],
+        ),
+        (
+            vec!["capsule.mesh=\"meshes/nonexistent.off\"".into()],
+            vec![
+                "capsule.mesh = \"meshes/nonexistent.off\"",
+                "cannot read mesh file",
+            ],
+        ),
+        (
+            vec![mesh],
+            vec!["announce 4 vertices and 4 faces", "ends after 1 faces"],
+        ),
+        (
+            vec!["capsule.capillary=abc".into()],
+            vec!["from --set capsule.capillary"],
+        ),
+    ];
+    for (sets, needles) in cases {
+        let mut c = bin();
+        c.arg("run")
+            .arg(quick)
+            .arg("--out")
+            .arg(dir.join("out"))
+            .arg("--quiet");
+        for s in &sets {
+            c.args(["--set", s]);
+        }
+        let o = c.output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{sets:?}: {err}");
+        for n in &needles {
+            assert!(err.contains(n), "{sets:?}: message lacks `{n}`: {err}");
+        }
+        assert!(
+            err.matches("os error").count() <= 1,
+            "{sets:?}: the reason is repeated: {err}"
+        );
+    }
+    // `capsflow bench | head -c 10`: the pipe closes before the second line
+    let mut child = bin()
+        .args(["bench", "--size", "8", "--steps", "2", "--membrane", "2"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(o.status.code(), Some(141), "{err}");
 }

@@ -404,7 +404,7 @@ fn binary_capsule_run_with_too_stiff_a_membrane_stops_with_its_rows_intact() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{err}");
     assert!(
-        err.contains("unstable at step") && err.contains("(t* = "),
+        err.contains("unstable at step") && err.contains("(t/t* = "),
         "{err}"
     );
     assert!(

@@ -161,20 +161,27 @@ pub fn read_off(bytes: &[u8]) -> Result<Mesh, MeshError> {
     let cap = bytes.len() / 8;
     let mut vertices = Vec::with_capacity(nv.min(cap));
     let mut faces = Vec::with_capacity(nf.min(cap));
-    for _ in 0..nv {
-        let (ln, l) = lines
-            .next()
-            .ok_or_else(|| perr(F, "end of file", format!("expected {nv} vertices")))?;
+    let header = ln;
+    let short = |what: &str, found: usize| {
+        perr(
+            F,
+            "end of file",
+            format!(
+                "the counts on line {header} announce {nv} vertices and {nf} faces, \
+                 but the file ends after {found} {what}"
+            ),
+        )
+    };
+    for k in 0..nv {
+        let (ln, l) = lines.next().ok_or_else(|| short("vertices", k))?;
         let mut t = l.split_whitespace();
         let x = parse_f64(F, ln, t.next())?;
         let y = parse_f64(F, ln, t.next())?;
         let z = parse_f64(F, ln, t.next())?;
         vertices.push([x, y, z]);
     }
-    for _ in 0..nf {
-        let (ln, l) = lines
-            .next()
-            .ok_or_else(|| perr(F, "end of file", format!("expected {nf} faces")))?;
+    for k in 0..nf {
+        let (ln, l) = lines.next().ok_or_else(|| short("faces", k))?;
         let loc = || format!("line {ln}");
         let toks: Vec<u32> = l
             .split_whitespace()

@@ -54,7 +54,7 @@ pub fn template_mesh(l: &Loaded, base: &Path) -> Result<Mesh> {
                 base.join(p)
             };
             mesh_io::read_mesh_scaled(&path, cap.radius, [0.0; 3])
-                .with_context(|| format!("capsule.mesh: reading {}", path.display()))?
+                .with_context(|| format!("capsule.mesh = {p:?}"))?
         }
     };
     Ok(mesh)
@@ -325,6 +325,7 @@ pub fn run_capsules_from(
     opts: &RunOptions,
 ) -> Result<Outcome> {
     let d = Derived::from_config(&l.config);
+    crate::units::check_step_counts(&l.config, &d).map_err(anyhow::Error::msg)?;
     let config = config_text(l, ck.as_ref())?;
     let mut sys = build(l, &d, base)?;
     let (fluid_out, caps_csv, susp_csv, membrane_series, first) = match &ck {

@@ -268,6 +268,7 @@ pub fn run_fluid_from(
     opts: &RunOptions,
 ) -> Result<Outcome> {
     let d = Derived::from_config(&l.config);
+    crate::units::check_step_counts(&l.config, &d).map_err(anyhow::Error::msg)?;
     let mut fl = build_fluid_on(l, &d, crate::parallel::world())?;
     let config = config_text(l, ck.as_ref())?;
     let (out, first) = match &ck {

@@ -136,7 +136,7 @@ impl When {
         Self {
             step,
             time: d.time_of(step),
-            unit: if capsule { "t*" } else { "steps" },
+            unit: if capsule { "t/t*" } else { "steps" },
         }
     }
 
