@@ -2,7 +2,9 @@
 //! `capsules.csv`, membrane and fluid VTK series, `summary.json`, and at the end the transient
 //! fit (`fit.csv`, the D(t) plot), docs/design.md §5 and §7.
 
-use crate::analysis::{self, capsule_average, steady_value, Average};
+use crate::analysis::{
+    self, capsule_average, steady_average, steady_value, Average, STEADY_BLOCKS, STEADY_FRACTION,
+};
 use crate::config::{BoundaryZ, Law, Loaded, MeshSpec};
 use crate::io::checkpoint::Checkpoint;
 use crate::io::csv::{CsvWriter, Table};
@@ -590,7 +592,8 @@ pub fn read_capsules_csv(path: &Path) -> Result<CapsuleSeries> {
 }
 
 /// Writes `summary.json`: inputs and the steady values (mean over the last fifth) of D, θ and
-/// the radii, averaged over capsules with err = std/√N.
+/// the radii, averaged over capsules with err = std/√N; for one capsule err is the error of
+/// its time mean from block averages (null with too few samples); `steady_err` says which.
 fn write_summary(l: &Loaded, d: &Derived, dir: &Path, n: usize, v0: f64, wall: f64) -> Result<()> {
     let c = &l.config;
     let cap = c.capsule.as_ref().context("no [capsule]")?;
@@ -608,6 +611,7 @@ fn write_summary(l: &Loaded, d: &Derived, dir: &Path, n: usize, v0: f64, wall: f
         "t_star_steps": d.capsule.as_ref().map(|cd| cd.t_star),
         "wall_clock_s": wall,
     });
+    let mut window = 0;
     for (key, col) in [
         ("D", "D"),
         ("theta", "theta"),
@@ -620,12 +624,30 @@ fn write_summary(l: &Loaded, d: &Derived, dir: &Path, n: usize, v0: f64, wall: f
             .iter()
             .position(|h| h == col)
             .context("missing column")?;
-        let steady: Result<Vec<f64>, _> = (0..series.times.len())
-            .map(|cidx| steady_value(&series.times[cidx], &series.columns[cidx][k]))
-            .collect();
-        let avg: Average = capsule_average(&steady?)?;
-        out[key] = serde_json::to_value(avg)?;
+        out[key] = if series.times.len() == 1 {
+            // one capsule: the error of the time mean, from block averages over the window
+            let a = steady_average(&series.times[0], &series.columns[0][k], STEADY_FRACTION)?;
+            window = a.n;
+            if a.n < STEADY_BLOCKS {
+                json!({"mean": a.mean, "err": null})
+            } else {
+                serde_json::to_value(a)?
+            }
+        } else {
+            let steady: Result<Vec<f64>, _> = (0..series.times.len())
+                .map(|cidx| steady_value(&series.times[cidx], &series.columns[cidx][k]))
+                .collect();
+            let avg: Average = capsule_average(&steady?)?;
+            serde_json::to_value(avg)?
+        };
     }
+    out["steady_err"] = json!(if series.times.len() > 1 {
+        "std/√N over the capsules of their steady values".to_string()
+    } else if window >= STEADY_BLOCKS {
+        format!("one capsule: std/√{STEADY_BLOCKS} of block means over the last fifth")
+    } else {
+        "one capsule with too few samples in the last fifth for an error (null)".to_string()
+    });
     let stress = suspension::steady_summary(dir, cap.capillary)?;
     if let (Some(o), Some(st)) = (out.as_object_mut(), stress.as_object()) {
         o.extend(st.clone());
