@@ -16,6 +16,7 @@ pub mod lattice;
 pub mod membrane;
 pub mod parallel;
 pub mod placement;
+pub mod provenance;
 pub mod render;
 pub mod shape;
 pub mod sim;

@@ -51,6 +51,19 @@ fn fits_are_converged_only_when_they_can_be_trusted() {
     assert!(s["fit_error"].as_str().unwrap().contains("too few samples"));
     assert!(s["D"]["mean"].is_number(), "the steady values stand");
     assert!(short.join("fit.png").exists() && short.join("capsules.csv").exists());
+    // provenance: the build and the run, in summary.json and config.resolved.toml
+    let p = &s["provenance"];
+    assert_eq!(p["capsflow_version"], env!("CARGO_PKG_VERSION"));
+    assert!(p["git_commit"].as_str().is_some_and(|c| !c.is_empty()));
+    assert!(p["date"].as_str().unwrap().ends_with('Z'));
+    assert!(p["command_line"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|a| a == "run.duration=0.1"));
+    assert!(p["threads"].as_u64().unwrap() >= 1 && p["ranks"] == 1);
+    let resolved = std::fs::read_to_string(short.join("config.resolved.toml")).unwrap();
+    assert!(resolved.contains("[provenance]") && resolved.contains("git_commit"));
 
     let cut = dir.join("cut");
     assert!(quick(&cut, &["run.duration=1.0"]).status.success());

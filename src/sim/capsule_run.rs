@@ -610,6 +610,7 @@ fn write_summary(l: &Loaded, d: &Derived, dir: &Path, n: usize, v0: f64, wall: f
         "steps": d.steps,
         "t_star_steps": d.capsule.as_ref().map(|cd| cd.t_star),
         "wall_clock_s": wall,
+        "provenance": crate::provenance::current(),
     });
     let mut window = 0;
     for (key, col) in [

@@ -132,10 +132,14 @@ pub fn write_resolved(dir: &Path, l: &Loaded, d: &Derived) -> Result<()> {
     doc.insert("effective".into(), effective);
     let derived = toml::Value::try_from(d).context("serialising derived values")?;
     doc.insert("derived".into(), derived);
+    let provenance =
+        toml::Value::try_from(crate::provenance::current()).context("serialising provenance")?;
+    doc.insert("provenance".into(), provenance);
     let text = format!(
         "# Resolved configuration written by capsflow {}: [input] is the configuration as run (with\n\
          # --set overrides applied), [effective] the same with every default filled in, [derived]\n\
-         # the lattice values computed from it (lattice units).\n{}",
+         # the lattice values computed from it (lattice units), [provenance] the build and the run\n\
+         # (version, git commit, date, host, command line, threads, ranks).\n{}",
         env!("CARGO_PKG_VERSION"),
         toml::to_string_pretty(&doc)?
     );
