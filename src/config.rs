@@ -133,6 +133,14 @@ pub struct Run {
     /// written at the last step. SIGINT/SIGTERM always write one before the run stops.
     #[serde(default)]
     pub checkpoint_every: f64,
+    /// Seconds between the plain progress lines printed when stderr is not a terminal (a
+    /// batch job); > 0, default 60.
+    #[serde(default = "default_progress_every_s")]
+    pub progress_every_s: f64,
+}
+
+fn default_progress_every_s() -> f64 {
+    60.0
 }
 
 /// Membrane law.
@@ -501,6 +509,12 @@ fn validate(l: &Loaded) -> Result<(), ConfigError> {
             l.source.locate(key)
         )))
     };
+    if !(c.run.progress_every_s > 0.0 && c.run.progress_every_s.is_finite()) {
+        return err(
+            "run.progress_every_s",
+            format!("must be > 0 seconds, got {}", c.run.progress_every_s),
+        );
+    }
     if c.domain.size.contains(&0) {
         return err(
             "domain.size",

@@ -124,6 +124,8 @@ pub struct Derived {
     pub vtk_every_steps: u64,
     /// Checkpoint interval in steps (0 = none on schedule).
     pub checkpoint_every_steps: u64,
+    /// Seconds between batch progress lines.
+    pub progress_every_s: f64,
 }
 
 /// Derived membrane values.
@@ -235,6 +237,7 @@ impl Derived {
             } else {
                 0
             },
+            progress_every_s: c.run.progress_every_s,
         }
     }
 

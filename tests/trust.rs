@@ -136,3 +136,45 @@ fn reruns_start_clean_and_finished_runs_are_not_resumed() {
         assert_eq!(std::fs::read(out.join(&f)).unwrap(), b, "{f} changed");
     }
 }
+
+/// A batch job (stderr not a terminal): a start line, progress lines at the configured
+/// interval with step, t/t*, rate and ETA, and an end line.
+#[test]
+fn batch_jobs_get_plain_progress_lines() {
+    let dir = tmpdir("trust", "batch");
+    let out = dir.join("run");
+    let o = capsflow(&[
+        "run",
+        QUICK,
+        "--out",
+        out.to_str().unwrap(),
+        "--set",
+        "run.duration=3",
+        "--set",
+        "run.progress_every_s=0.0001",
+    ]);
+    assert!(o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("start: steps 0 to 1800, t* = 600 steps"),
+        "{err}"
+    );
+    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("step ")).collect();
+    assert!(lines.len() > 10, "{err}");
+    assert!(
+        lines
+            .iter()
+            .all(|l| l.contains("steps/s") && l.contains("ETA") && l.contains("<D>")),
+        "{err}"
+    );
+    assert!(err.contains("finished: 1801 steps in"), "{err}");
+    let bad = capsflow(&[
+        "run",
+        QUICK,
+        "--out",
+        out.to_str().unwrap(),
+        "--set",
+        "run.progress_every_s=0",
+    ]);
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("run.progress_every_s"));
+}

@@ -128,6 +128,11 @@ pub fn drive(
     let bar = progress_bar(d.steps, opts.quiet || !root);
     bar.set_position(first.saturating_sub(1));
     let t0 = std::time::Instant::now();
+    let mut log = BatchLog::new(
+        d,
+        first,
+        !opts.quiet && root && !std::io::IsTerminal::is_terminal(&std::io::stderr()),
+    );
     let cells = st.cells() as f64;
     let ck_every = d.checkpoint_every_steps;
     for step in first..=d.steps {
@@ -142,6 +147,7 @@ pub fn drive(
             let el = t0.elapsed().as_secs_f64().max(1e-9);
             let mlups = cells * (step + 1 - first) as f64 / el / 1e6;
             bar.set_position(step);
+            log.progress(d, step, &msg);
             bar.set_message(format!("{msg}  {mlups:.1} MLUPS"));
         }
         if d.vtk_every_steps > 0 && step.is_multiple_of(d.vtk_every_steps) {
@@ -172,7 +178,98 @@ pub fn drive(
         }
     }
     bar.finish_and_clear();
+    log.finish(d);
     Ok(Outcome::Finished)
+}
+
+/// Plain progress lines for batch jobs (stderr not a terminal, where the bar is not drawn):
+/// one at the start, one at most every `run.progress_every_s` seconds at an output step, one
+/// at the end: step, t/t*, steps/s, ETA and the stepper's message (⟨D⟩, μ_r).
+struct BatchLog {
+    on: bool,
+    first: u64,
+    t0: std::time::Instant,
+    last: std::time::Instant,
+}
+
+impl BatchLog {
+    fn new(d: &Derived, first: u64, on: bool) -> Self {
+        if on {
+            let unit = match &d.capsule {
+                Some(cd) => format!(", t* = {:.0} steps", cd.t_star),
+                None => String::new(),
+            };
+            eprintln!(
+                "start: steps {first} to {}{unit}, a progress line every {} s",
+                d.steps, d.progress_every_s
+            );
+        }
+        let now = std::time::Instant::now();
+        Self {
+            on,
+            first,
+            t0: now,
+            last: now,
+        }
+    }
+
+    fn line(&self, d: &Derived, step: u64, msg: &str) -> String {
+        let el = self.t0.elapsed().as_secs_f64().max(1e-9);
+        let rate = (step + 1 - self.first.min(step + 1)) as f64 / el;
+        let eta = if rate > 0.0 {
+            (d.steps - step) as f64 / rate
+        } else {
+            f64::INFINITY
+        };
+        let time = match &d.capsule {
+            Some(_) => format!(" (t/t* = {:.3})", d.time_of(step)),
+            None => String::new(),
+        };
+        format!(
+            "step {step}/{}{time}  {}  ETA {}  {msg}",
+            d.steps,
+            rate_text(rate),
+            clock(eta)
+        )
+    }
+
+    fn progress(&mut self, d: &Derived, step: u64, msg: &str) {
+        if self.on && self.last.elapsed().as_secs_f64() >= d.progress_every_s {
+            self.last = std::time::Instant::now();
+            eprintln!("{}", self.line(d, step, msg));
+        }
+    }
+
+    fn finish(&self, d: &Derived) {
+        if self.on {
+            eprintln!(
+                "finished: {} steps in {}",
+                d.steps + 1 - self.first.min(d.steps + 1),
+                clock(self.t0.elapsed().as_secs_f64())
+            );
+        }
+    }
+}
+
+/// Steps per second with three significant digits.
+fn rate_text(r: f64) -> String {
+    let digits = if r >= 100.0 {
+        0
+    } else if r >= 10.0 {
+        1
+    } else {
+        2
+    };
+    format!("{r:.digits$} steps/s")
+}
+
+/// Seconds as h:mm:ss.
+fn clock(s: f64) -> String {
+    if !s.is_finite() {
+        return "?".into();
+    }
+    let s = s.round() as u64;
+    format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
 }
 
 /// When `e` is an [`Instability`]: forces the outputs written so far to disk and writes the
