@@ -56,6 +56,10 @@ pub enum Command {
         /// No progress output.
         #[arg(long)]
         quiet: bool,
+        /// Refuse to start when the plan warns (an input outside the ranges where the method
+        /// is known to work: τ near ½, t* under 20 steps, a mesh far from Δx, 10⁸ steps).
+        #[arg(long)]
+        strict: bool,
         /// Stop after this step with a checkpoint, as SIGTERM would (to split a run into jobs).
         #[arg(long, value_name = "STEP")]
         stop_at_step: Option<u64>,
@@ -239,6 +243,7 @@ pub fn main() -> Result<()> {
             threads,
             set,
             quiet,
+            strict,
             stop_at_step,
         } => {
             init_threads(threads)?;
@@ -247,6 +252,7 @@ pub fn main() -> Result<()> {
             let opts = RunOptions {
                 quiet,
                 stop_at: stop_at_step,
+                strict,
             };
             let outcome = if loaded.config.capsule.is_some() {
                 let base = config.parent().map(PathBuf::from).unwrap_or_default();
@@ -267,6 +273,7 @@ pub fn main() -> Result<()> {
             let opts = RunOptions {
                 quiet,
                 stop_at: stop_at_step,
+                strict: false,
             };
             let outcome = crate::sim::driver::resume(&dir, &opts)?;
             report_stop(&outcome, &dir);

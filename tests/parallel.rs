@@ -46,6 +46,7 @@ fn quiet(stop_at: Option<u64>) -> RunOptions {
     RunOptions {
         quiet: true,
         stop_at,
+        strict: false,
     }
 }
 

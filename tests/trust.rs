@@ -178,3 +178,56 @@ fn batch_jobs_get_plain_progress_lines() {
     ]);
     assert!(String::from_utf8_lossy(&bad.stderr).contains("run.progress_every_s"));
 }
+
+/// Hopeless inputs are named before a step is made: with `--strict` the run refuses (and
+/// writes nothing), without it it warns; the plan says steps, t*, k_S and the mesh edge.
+#[test]
+fn hopeless_inputs_warn_and_strict_refuses() {
+    let dir = tmpdir("trust", "plan");
+    for (set, needle) in [
+        ("domain.tau=0.500001", "τ = 0.500001"),
+        ("capsule.capillary=1e-6", "t* = 0.00 steps"),
+        ("capsule.mesh=2", "mean edge is 2.911 Δx"),
+        ("capsule.capillary=1e6", "months on one machine"),
+    ] {
+        let out = dir.join("strict");
+        let o = capsflow(&[
+            "run",
+            QUICK,
+            "--out",
+            out.to_str().unwrap(),
+            "--strict",
+            "--set",
+            set,
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{set}: {err}");
+        assert!(
+            err.contains("--strict") && err.contains(needle),
+            "{set}: {err}"
+        );
+        assert!(!out.exists(), "{set}: --strict wrote {}", out.display());
+    }
+    let out = dir.join("warned");
+    let o = capsflow(&[
+        "run",
+        QUICK,
+        "--out",
+        out.to_str().unwrap(),
+        "--set",
+        "capsule.mesh=2",
+        "--set",
+        "run.duration=0.1",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("warning: the mesh's mean edge is 2.911 Δx"),
+        "{err}"
+    );
+    assert!(
+        err.contains("plan: 60 steps, t* = 600.0 steps, k_S = 1.389e-3"),
+        "{err}"
+    );
+    assert!(err.contains("estimate:"), "{err}");
+}

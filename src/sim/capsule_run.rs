@@ -332,6 +332,10 @@ pub fn run_capsules_from(
     let mut sys = build(l, &d, base)?;
     let (fluid_out, caps_csv, susp_csv, membrane_series, first) = match &ck {
         None => {
+            let tpl = sys.capsules.template(0);
+            let edge = crate::sim::plan::mean_edge(&tpl.mesh.vertices, &tpl.mesh.faces);
+            let p = crate::sim::plan::plan(&d, l.config.domain.tau, Some(edge));
+            crate::sim::announce_plan(&p, opts)?;
             if is_root() {
                 std::fs::create_dir_all(dir)
                     .with_context(|| format!("creating output folder {}", dir.display()))?;

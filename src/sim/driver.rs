@@ -37,6 +37,8 @@ pub struct RunOptions {
     pub quiet: bool,
     /// Stop after this step with a checkpoint, as a signal would (`--stop-at-step`).
     pub stop_at: Option<u64>,
+    /// Refuse a fresh run whose plan has warnings (`run --strict`, [`super::plan`]).
+    pub strict: bool,
 }
 
 /// How a run ended.
@@ -142,6 +144,16 @@ pub fn drive(
             st.step(step)
         };
         advanced.map_err(|e| diagnose(st, dir, e))?;
+        // the plan's wall-time estimate, from the first steps' timing
+        if step == first + ESTIMATE_AFTER && step < d.steps && !opts.quiet && root {
+            let per = t0.elapsed().as_secs_f64() / (ESTIMATE_AFTER + 1) as f64;
+            eprintln!(
+                "estimate: {:.3} s per step, wall time about {} for the {} steps left",
+                per,
+                clock(per * (d.steps - step) as f64),
+                d.steps - step
+            );
+        }
         if super::is_output(step, d.output_every_steps, d.steps) {
             let msg = st.output(step).map_err(|e| diagnose(st, dir, e))?;
             let el = t0.elapsed().as_secs_f64().max(1e-9);
@@ -181,6 +193,9 @@ pub fn drive(
     log.finish(d);
     Ok(Outcome::Finished)
 }
+
+/// Steps timed before the wall-time estimate is printed.
+const ESTIMATE_AFTER: u64 = 20;
 
 /// Plain progress lines for batch jobs (stderr not a terminal, where the bar is not drawn):
 /// one at the start, one at most every `run.progress_every_s` seconds at an output step, one

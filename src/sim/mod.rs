@@ -4,6 +4,7 @@ pub mod capsule_run;
 pub mod coupled;
 pub mod driver;
 pub mod fluid_solver;
+pub mod plan;
 pub mod stability;
 pub mod suspension;
 
@@ -118,6 +119,24 @@ pub fn clear_previous_run(dir: &Path, quiet: bool) -> Result<Vec<&'static str>> 
         );
     }
     Ok(removed)
+}
+
+/// Prints a fresh run's plan (unless quiet) and its warnings (on the root rank); with
+/// `--strict` a plan with warnings is an error, before anything is written.
+pub fn announce_plan(p: &plan::Plan, opts: &driver::RunOptions) -> Result<()> {
+    if opts.strict && !p.warnings.is_empty() {
+        anyhow::bail!(
+            "--strict: {} (drop --strict to run it anyway)",
+            p.warnings.join("; ")
+        );
+    }
+    if is_root() {
+        if !opts.quiet {
+            p.lines.iter().for_each(|l| eprintln!("{l}"));
+        }
+        p.warnings.iter().for_each(|w| eprintln!("warning: {w}"));
+    }
+    Ok(())
 }
 
 /// Writes `config.resolved.toml`: every input (after overrides), the whole configuration with
@@ -277,6 +296,7 @@ pub fn run_fluid_from(
     let config = config_text(l, ck.as_ref())?;
     let (out, first) = match &ck {
         None => {
+            announce_plan(&plan::plan(&d, l.config.domain.tau, None), opts)?;
             if is_root() {
                 std::fs::create_dir_all(dir)
                     .with_context(|| format!("creating output folder {}", dir.display()))?;
