@@ -63,7 +63,7 @@ pub fn plan(d: &Derived, tau: f64, mean_edge: Option<f64>) -> Plan {
         }
     }
     p.lines.push(line);
-    if tau < TAU_MIN || tau > TAU_MAX {
+    if !(TAU_MIN..=TAU_MAX).contains(&tau) {
         p.warnings.push(format!(
             "τ = {tau}: outside {TAU_MIN}–{TAU_MAX}, where BGK with half-way walls is accurate \
              and stable (ν = {:.3e})",
