@@ -54,11 +54,44 @@ pub fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
                 stack.push(p);
             } else {
                 let rel = p.strip_prefix(dir).unwrap().display().to_string();
-                out.insert(rel, std::fs::read(&p).unwrap());
+                let bytes = without_provenance(&rel, std::fs::read(&p).unwrap());
+                out.insert(rel, bytes);
             }
         }
     }
     out
+}
+
+/// A file's bytes without the record of the process that wrote it: the `[provenance]` table of
+/// `config.resolved.toml` and the `provenance` and `wall_clock_s` fields of `summary.json` name
+/// the date, the command line, the threads and the ranks, which a distributed run or a resumed
+/// one changes by design; every other byte must still agree.
+pub fn without_provenance(rel: &str, bytes: Vec<u8>) -> Vec<u8> {
+    let name = Path::new(rel).file_name().and_then(|n| n.to_str());
+    match name {
+        Some("config.resolved.toml") => {
+            let text = String::from_utf8(bytes).unwrap();
+            let kept: Vec<&str> = match text.find("\n[provenance]") {
+                Some(at) => {
+                    let rest = &text[at + 1..];
+                    // the table ends at the next table header, if any
+                    let end = rest[1..].find("\n[").map(|e| e + 2).unwrap_or(rest.len());
+                    vec![&text[..at + 1], &rest[end..]]
+                }
+                None => vec![&text[..]],
+            };
+            kept.concat().into_bytes()
+        }
+        Some("summary.json") => {
+            let mut v: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+            if let Some(o) = v.as_object_mut() {
+                o.remove("provenance");
+                o.remove("wall_clock_s");
+            }
+            serde_json::to_vec_pretty(&v).unwrap()
+        }
+        _ => bytes,
+    }
 }
 
 /// Asserts two file trees are the same, file by file, byte for byte.
