@@ -858,6 +858,41 @@ pub fn summary_values(s: &serde_json::Value) -> Vec<f64> {
     ]
 }
 
+/// The provenance columns of `summary.csv`, after [`SUMMARY_COLUMNS`]: text cells taken from
+/// each run's `summary.json` (`provenance`), empty where a run has none.
+pub const PROVENANCE_COLUMNS: [&str; 7] = [
+    "capsflow_version",
+    "git_commit",
+    "date",
+    "host",
+    "threads",
+    "ranks",
+    "command_line",
+];
+
+/// The provenance cells of one run, in [`PROVENANCE_COLUMNS`] order: the command line joined
+/// by spaces; every cell quoted as RFC 4180 says when it holds a comma, a quote or a line
+/// break.
+pub fn provenance_cells(s: &serde_json::Value) -> Vec<String> {
+    let p = s.get("provenance");
+    PROVENANCE_COLUMNS
+        .iter()
+        .map(|k| {
+            let text = match p.and_then(|p| p.get(*k)) {
+                Some(serde_json::Value::String(v)) => v.clone(),
+                Some(serde_json::Value::Array(args)) => args
+                    .iter()
+                    .map(|a| a.as_str().map_or_else(|| a.to_string(), str::to_string))
+                    .collect::<Vec<_>>()
+                    .join(" "),
+                Some(serde_json::Value::Null) | None => String::new(),
+                Some(v) => v.to_string(),
+            };
+            crate::io::csv::quoted(&text)
+        })
+        .collect()
+}
+
 /// A number as a CSV cell: integers bare, others shortest round-trip (`NaN` where missing).
 pub fn csv_number(v: f64) -> String {
     if v.is_finite() && v.fract() == 0.0 && v.abs() < 1e15 {
@@ -869,12 +904,13 @@ pub fn csv_number(v: f64) -> String {
     }
 }
 
-/// Writes `summary.csv`: `run`, the grid keys, then [`SUMMARY_COLUMNS`], one row per finished
-/// point in grid order; returns the number of rows.
+/// Writes `summary.csv`: `run`, the grid keys, then [`SUMMARY_COLUMNS`] and
+/// [`PROVENANCE_COLUMNS`], one row per finished point in grid order; returns the number of rows.
 pub fn write_summary_csv(sweep: &SweepFile, planned: &[Planned], path: &Path) -> Result<usize> {
     let keys = sweep.grid_keys();
     let mut text = String::from("run");
-    for k in keys.iter().map(String::as_str).chain(SUMMARY_COLUMNS) {
+    let columns = SUMMARY_COLUMNS.into_iter().chain(PROVENANCE_COLUMNS);
+    for k in keys.iter().map(String::as_str).chain(columns) {
         text.push(',');
         text.push_str(k);
     }
@@ -897,6 +933,9 @@ pub fn write_summary_csv(sweep: &SweepFile, planned: &[Planned], path: &Path) ->
         }
         for v in summary_values(&s) {
             let _ = write!(text, ",{}", csv_number(v));
+        }
+        for c in provenance_cells(&s) {
+            let _ = write!(text, ",{c}");
         }
         text.push('\n');
         rows += 1;

@@ -36,9 +36,7 @@ fn csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     let text = std::fs::read_to_string(path).unwrap();
     let mut lines = text.lines();
     let header = lines.next().unwrap().split(',').map(String::from).collect();
-    let rows = lines
-        .map(|l| l.split(',').map(String::from).collect())
-        .collect();
+    let rows = lines.map(capsflow::io::csv::split_line).collect();
     (header, rows)
 }
 
@@ -160,6 +158,27 @@ fn sweep_runs_skips_finished_points_and_resumes_interrupted_ones() {
             assert_eq!(cell(row, col), v.as_f64().unwrap(), "{name}: {col}");
         }
         assert!(cell(row, "mu_r") > 1.0, "a capsule raises the viscosity");
+        // The provenance of the run, as its summary.json records it.
+        let text = |name: &str| row[header.iter().position(|h| h == name).unwrap()].clone();
+        let p = &s["provenance"];
+        assert_eq!(
+            text("capsflow_version"),
+            p["capsflow_version"].as_str().unwrap()
+        );
+        assert_eq!(text("git_commit"), p["git_commit"].as_str().unwrap());
+        assert_eq!(text("date"), p["date"].as_str().unwrap());
+        assert_eq!(text("threads"), p["threads"].to_string());
+        assert_eq!(text("ranks"), "1");
+        assert!(
+            text("command_line").contains("sweep"),
+            "{}",
+            text("command_line")
+        );
+        assert_eq!(
+            row.len(),
+            header.len(),
+            "{name}: a cell too many or too few"
+        );
     }
 
     // A rerun skips both points: nothing is rewritten.

@@ -45,15 +45,16 @@ pub fn read_summary(path: &Path) -> Result<Vec<Row>> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut lines = text.lines();
-    let header: Vec<&str> = lines
+    let header: Vec<String> = lines
         .next()
         .with_context(|| format!("{} is empty", path.display()))?
         .split(',')
+        .map(str::to_string)
         .collect();
     let run_col = header.iter().position(|h| *h == "run");
     let mut rows = Vec::new();
     for line in lines.filter(|l| !l.trim().is_empty()) {
-        let cells: Vec<&str> = line.split(',').collect();
+        let cells = crate::io::csv::split_line(line);
         let mut values = BTreeMap::new();
         for (h, c) in header.iter().zip(&cells) {
             values.insert(h.to_string(), c.trim().parse::<f64>().unwrap_or(f64::NAN));

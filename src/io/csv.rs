@@ -200,9 +200,48 @@ impl Table {
     }
 }
 
+/// A text CSV cell, quoted (with doubled quotes) when it must be.
+pub fn quoted(text: &str) -> String {
+    if text.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", text.replace('"', "\"\""))
+    } else {
+        text.to_string()
+    }
+}
+
+/// Splits one CSV line into cells, honouring RFC 4180 quotes (a quoted cell may hold commas;
+/// `""` inside it is one quote).
+pub fn split_line(line: &str) -> Vec<String> {
+    let mut cells = vec![String::new()];
+    let mut quoted = false;
+    let mut chars = line.chars().peekable();
+    while let Some(c) = chars.next() {
+        match (c, quoted) {
+            ('"', true) if chars.peek() == Some(&'"') => {
+                chars.next();
+                cells.last_mut().unwrap().push('"');
+            }
+            ('"', _) => quoted = !quoted,
+            (',', false) => cells.push(String::new()),
+            (c, _) => cells.last_mut().unwrap().push(c),
+        }
+    }
+    cells
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn quoted_cells_split_back_to_their_text() {
+        let cells = ["plain", "a,b", "say \"hi\"", "", "x y --set d.size=[4,4,4]"];
+        let line: Vec<String> = cells.iter().map(|c| quoted(c)).collect();
+        assert_eq!(quoted("plain"), "plain");
+        assert_eq!(quoted("a,b"), "\"a,b\"");
+        assert_eq!(split_line(&line.join(",")), cells);
+        assert_eq!(split_line("1,,3"), ["1", "", "3"]);
+    }
 
     #[test]
     fn resume_keeps_whole_rows_up_to_the_step() {
