@@ -279,6 +279,58 @@ fn bad_sweep_files_are_rejected_naming_the_key() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// A text element of an SVG written by plotters: its text, anchor point and size.
+#[derive(Debug)]
+struct SvgText {
+    text: String,
+    x: f64,
+    y: f64,
+    size: f64,
+}
+
+fn svg_attr(element: &str, name: &str) -> Option<f64> {
+    let key = format!(" {name}=\"");
+    let start = element.find(&key)? + key.len();
+    let end = element[start..].find('"')? + start;
+    element[start..end].parse().ok()
+}
+
+/// Every `<text>` element of `svg`, in order.
+fn svg_texts(svg: &str) -> Vec<SvgText> {
+    svg.split("<text")
+        .skip(1)
+        .filter_map(|el| {
+            let (head, rest) = el.split_once('>')?;
+            let text = rest.split("</text>").next()?.trim().to_string();
+            Some(SvgText {
+                text,
+                x: svg_attr(head, "x")?,
+                y: svg_attr(head, "y")?,
+                size: svg_attr(head, "font-size")?,
+            })
+        })
+        .collect()
+}
+
+/// The data frames (unfilled rectangles) of `svg`: x, y, width, height.
+fn svg_frames(svg: &str) -> Vec<(f64, f64, f64, f64)> {
+    svg.split("<rect")
+        .skip(1)
+        .filter_map(|el| {
+            let head = el.split('>').next()?;
+            if !head.contains("fill=\"none\"") {
+                return None;
+            }
+            Some((
+                svg_attr(head, "x")?,
+                svg_attr(head, "y")?,
+                svg_attr(head, "width")?,
+                svg_attr(head, "height")?,
+            ))
+        })
+        .collect()
+}
+
 fn decode_png(path: &Path) -> (u32, u32, Vec<u8>) {
     let bytes = std::fs::read(path).unwrap();
     let decoder = png::Decoder::new(std::io::Cursor::new(bytes));
@@ -395,16 +447,43 @@ fn plot_writes_every_figure_with_its_series() {
             "{}",
             w.name
         );
-        // One legend entry per labelled series: its text appears in the SVG.
-        let labels = svg
-            .lines()
-            .filter(|l| l.trim().starts_with("Bq = "))
-            .count();
+        // One legend entry per labelled series: its text appears in the SVG, outside every
+        // panel's data frame.
+        let texts = svg_texts(&svg);
+        let frames = svg_frames(&svg);
+        assert!(!frames.is_empty(), "{}: no data frame", w.name);
+        let labels: Vec<&SvgText> = texts
+            .iter()
+            .filter(|t| t.text.starts_with("Bq = "))
+            .collect();
         assert!(
-            labels >= w.legend.min(2),
-            "{}: {labels} legend texts",
-            w.name
+            labels.len() >= w.legend.min(2),
+            "{}: {} legend texts",
+            w.name,
+            labels.len()
         );
+        for t in &labels {
+            for &(x, y, fw, fh) in &frames {
+                let inside = t.x >= x && t.x <= x + fw && t.y + t.size >= y && t.y <= y + fh;
+                assert!(
+                    !inside,
+                    "{}: legend {:?} inside the frame {x},{y},{fw},{fh}",
+                    w.name, t.text
+                );
+            }
+        }
+        // Tick labels are round numbers with a true minus sign, never "−0".
+        for t in &texts {
+            let rest = t.text.trim_start_matches(['-', '−']);
+            let negative_zero = rest.len() < t.text.len() && rest.parse::<f64>() == Ok(0.0);
+            assert!(!negative_zero, "{}: tick {:?}", w.name, t.text);
+            assert!(
+                !(t.text.starts_with('-') && t.text[1..].parse::<f64>().is_ok()),
+                "{}: hyphen for minus in {:?}",
+                w.name,
+                t.text
+            );
+        }
     }
     // Fig. 8 (b) has the two theory lines; Fig. 5 the three stress parts; the axis labels say
     // what is plotted.
@@ -417,7 +496,33 @@ fn plot_writes_every_figure_with_its_series() {
     }
     let svg =
         std::fs::read_to_string(dir.join("figures/fig11_loading_time_vs_ca_eff.svg")).unwrap();
-    assert!(svg.contains("Ca_eff") && svg.contains("units of t*"));
+    // (Compared without spaces: the SVG's text elements are trimmed.)
+    let squeeze = |t: &str| t.split_whitespace().collect::<String>();
+    let all_text: String = squeeze(
+        &svg_texts(&svg)
+            .into_iter()
+            .map(|t| t.text)
+            .collect::<String>(),
+    );
+    let plain = |t: &str| squeeze(&capsflow::analysis::text::plain(t));
+    assert!(
+        all_text.contains(&plain("Ca_{eff} = Ca μ_{r}")) && all_text.contains(&plain("⟨t_{L}⟩/t*")),
+        "{all_text}"
+    );
+    // Typeset: the subscript is a smaller text element of its own.
+    let texts = svg_texts(&svg);
+    let pairs: Vec<(&SvgText, &SvgText)> = texts
+        .windows(2)
+        .filter(|w| w[0].text == "Ca" && w[1].text == "eff")
+        .map(|w| (&w[0], &w[1]))
+        .collect();
+    assert!(!pairs.is_empty());
+    for (ca, eff) in pairs {
+        assert!(
+            eff.size < 0.8 * ca.size && eff.y > ca.y && eff.x > ca.x,
+            "{eff:?} after {ca:?}"
+        );
+    }
 
     // Without the run folders and μ_r columns, every figure is still written; the empty ones
     // say why.
@@ -435,8 +540,24 @@ fn plot_writes_every_figure_with_its_series() {
     );
     let n = std::fs::read_dir(bare.join("figures")).unwrap().count();
     assert_eq!(n, 2 * expected.len());
+    // The note names what is really missing: these are single-capsule runs only.
     let svg = std::fs::read_to_string(bare.join("figures/fig08_relative_viscosity.svg")).unwrap();
-    assert!(svg.contains("no μ_r in summary.csv"));
+    assert!(
+        svg.contains("no suspension runs (N &gt; 1) in summary.csv"),
+        "{svg}"
+    );
+    // Suspension runs without μ_r: the note says that μ_r is what is missing.
+    std::fs::write(
+        bare.join("summary.csv"),
+        "run,Ca,Bq,phi,N,D_bar,converged\nc,0.1,0,0.1,10,0.1,1\n",
+    )
+    .unwrap();
+    ok(bin().arg("plot").arg(&bare).output().unwrap());
+    let svg = std::fs::read_to_string(bare.join("figures/fig08_relative_viscosity.svg")).unwrap();
+    assert!(
+        svg.contains("no μ_r in summary.csv for the suspension runs"),
+        "{svg}"
+    );
     std::fs::remove_dir_all(&dir).ok();
     std::fs::remove_dir_all(&bare).ok();
 }

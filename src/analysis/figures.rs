@@ -23,7 +23,11 @@ use anyhow::{Context, Result};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use super::plot::{ensure_font, min_max, padded, with_suffix};
+use super::frame::{
+    draw_frame, draw_legend, legend_shape, padded, Entry, Fonts, Frame, Sample, MARKER_RADIUS,
+};
+use super::plot::{ensure_font, min_max, with_suffix};
+use super::text::{self, Mode, Place};
 
 /// One row of `summary.csv`: the run folder and its numeric columns.
 #[derive(Debug, Clone, PartialEq)]
@@ -67,55 +71,7 @@ pub fn read_summary(path: &Path) -> Result<Vec<Row>> {
     Ok(rows)
 }
 
-/// Marker shapes (the paper's symbols for φ).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Marker {
-    Circle,
-    Triangle,
-    Square,
-    Diamond,
-    Pentagon,
-    Hexagon,
-}
-
-impl Marker {
-    const ALL: [Marker; 6] = [
-        Marker::Circle,
-        Marker::Triangle,
-        Marker::Square,
-        Marker::Diamond,
-        Marker::Pentagon,
-        Marker::Hexagon,
-    ];
-    /// Vertices around (0, 0) in pixels (y down), radius `r`.
-    fn vertices(self, r: f64) -> Vec<(i32, i32)> {
-        let (n, start, scale) = match self {
-            Marker::Circle => (20, 0.0, 1.0),
-            Marker::Triangle => (3, -90.0, 1.25),
-            Marker::Square => (4, 45.0, 1.1),
-            Marker::Diamond => (4, 0.0, 1.25),
-            Marker::Pentagon => (5, -90.0, 1.1),
-            Marker::Hexagon => (6, 0.0, 1.1),
-        };
-        (0..n)
-            .map(|k| {
-                let a = (start + 360.0 * k as f64 / n as f64).to_radians();
-                (
-                    (r * scale * a.cos()).round() as i32,
-                    (r * scale * a.sin()).round() as i32,
-                )
-            })
-            .collect()
-    }
-}
-
-/// Line dash patterns.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Dash {
-    Solid,
-    Dashed,
-    Dotted,
-}
+pub use super::frame::{Dash, Marker};
 
 /// One series of a panel: points (x, y, ± err in y; NaN err = none), drawn as markers, a line
 /// (in x order), or both.
@@ -141,14 +97,6 @@ impl Series {
     }
 }
 
-/// Where a panel's legend goes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Legend {
-    UpperLeft,
-    UpperRight,
-    LowerRight,
-}
-
 /// One panel: axes, series, and a note drawn when it has no data.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Panel {
@@ -156,7 +104,6 @@ pub struct Panel {
     pub x_label: String,
     pub y_label: String,
     pub series: Vec<Series>,
-    pub legend: Legend,
     /// Why the panel is empty, if it is.
     pub empty_note: String,
 }
@@ -168,7 +115,6 @@ impl Panel {
             x_label: x.into(),
             y_label: y.into(),
             series: Vec::new(),
-            legend: Legend::UpperRight,
             empty_note: "no data".into(),
         }
     }
@@ -234,31 +180,85 @@ impl Written {
     }
 }
 
+/// Width of a panel and height of its chart (without the legend below it), pixels.
 const PANEL_SIZE: (u32, u32) = (520, 390);
 const SINGLE_PANEL_SIZE: (u32, u32) = (760, 540);
 const TITLE_HEIGHT: u32 = 40;
+const TITLE_SIZE: f64 = 22.0;
+/// Side margin of a legend below a chart, pixels.
+const LEGEND_MARGIN: u32 = 16;
+
+const FONTS: Fonts = Fonts {
+    title: 16.0,
+    label: 15.0,
+    tick: 12.0,
+    legend: 12.5,
+};
+
+/// The legend entries of a panel: its labelled series with data.
+fn legend_entries(p: &Panel) -> Vec<Entry> {
+    p.series
+        .iter()
+        .filter(|s| !s.label.is_empty() && s.drawn() > 0)
+        .map(|s| Entry {
+            label: s.label.clone(),
+            sample: Sample {
+                line: s.line.map(|d| (s.stroke, d, 2)),
+                marker: s.marker.map(|m| (m, Some(s.fill), BLACK)),
+            },
+        })
+        .collect()
+}
+
+/// Height of the legend below a panel `width` pixels wide.
+fn legend_height(p: &Panel, width: u32) -> u32 {
+    let width = width.saturating_sub(2 * LEGEND_MARGIN) as f64;
+    legend_shape(&legend_entries(p), width, FONTS.legend)
+        .2
+        .ceil() as u32
+}
+
+/// Panel width, and the height of each row of panels (chart plus its tallest legend).
+fn layout(fig: &Figure, cols: usize) -> (u32, Vec<u32>) {
+    let base = if fig.panels.len() == 1 {
+        SINGLE_PANEL_SIZE
+    } else {
+        PANEL_SIZE
+    };
+    let rows = fig
+        .panels
+        .chunks(cols)
+        .map(|row| {
+            base.1
+                + row
+                    .iter()
+                    .map(|p| legend_height(p, base.0))
+                    .max()
+                    .unwrap_or(0)
+        })
+        .collect::<Vec<u32>>();
+    (base.0, if rows.is_empty() { vec![base.1] } else { rows })
+}
 
 /// Writes `dir/<name>.png` and `.svg`.
 pub fn write_figure(fig: &Figure, dir: &Path) -> Result<Written> {
     ensure_font().map_err(|e| anyhow::anyhow!("{e}"))?;
     let cols = fig.columns.clamp(1, fig.panels.len().max(1));
-    let rows = fig.panels.len().div_ceil(cols).max(1);
-    let panel = if fig.panels.len() == 1 {
-        SINGLE_PANEL_SIZE
-    } else {
-        PANEL_SIZE
-    };
-    let size = (panel.0 * cols as u32, panel.1 * rows as u32 + TITLE_HEIGHT);
+    let (panel_width, row_heights) = layout(fig, cols);
+    let size = (
+        panel_width * cols as u32,
+        row_heights.iter().sum::<u32>() + TITLE_HEIGHT,
+    );
     let stem = dir.join(&fig.name);
     let (png, svg) = (with_suffix(&stem, ".png"), with_suffix(&stem, ".svg"));
     {
         let root = BitMapBackend::new(&png, size).into_drawing_area();
-        draw_figure(root, fig, (rows, cols))
+        draw_figure(root, fig, cols, (panel_width, &row_heights), Mode::Glyphs)
             .map_err(|e| anyhow::anyhow!("drawing {}: {e}", png.display()))?;
     }
     {
         let root = SVGBackend::new(&svg, size).into_drawing_area();
-        draw_figure(root, fig, (rows, cols))
+        draw_figure(root, fig, cols, (panel_width, &row_heights), Mode::Spans)
             .map_err(|e| anyhow::anyhow!("drawing {}: {e}", svg.display()))?;
     }
     let with_data = || {
@@ -278,23 +278,63 @@ pub fn write_figure(fig: &Figure, dir: &Path) -> Result<Written> {
     })
 }
 
+/// A title's type size: [`TITLE_SIZE`], smaller where that would not fit in `width`.
+pub(crate) fn title_size(title: &str, width: f64) -> f64 {
+    let w = text::width(title, TITLE_SIZE);
+    if w > width {
+        (TITLE_SIZE * width / w).floor().max(9.0)
+    } else {
+        TITLE_SIZE
+    }
+}
+
 fn draw_figure<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     fig: &Figure,
-    grid: (usize, usize),
+    cols: usize,
+    (panel_width, row_heights): (u32, &[u32]),
+    mode: Mode,
 ) -> Result<(), String> {
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    root.fill(&WHITE).map_err(err)?;
+    let (w, h) = root.dim_in_pixel();
+    let size = title_size(&fig.title, w as f64 - 20.0);
+    text::draw(
+        &root,
+        mode,
+        &fig.title,
+        size,
+        &BLACK,
+        (
+            w as i32 / 2,
+            ((TITLE_HEIGHT as f64 - 1.1 * size) / 2.0) as i32,
+        ),
+        Place::CENTER_TOP,
+    )?;
     let body = root
-        .titled(&fig.title, ("sans-serif", 22))
-        .map_err(|e| e.to_string())?;
-    let areas = body.split_evenly(grid);
+        .clone()
+        .shrink((0, TITLE_HEIGHT), (w, h.saturating_sub(TITLE_HEIGHT)));
+    let xs: Vec<u32> = (1..cols as u32).map(|c| c * panel_width).collect();
+    let ys: Vec<u32> = row_heights
+        .iter()
+        .scan(0, |acc, h| {
+            *acc += h;
+            Some(*acc)
+        })
+        .take(row_heights.len().saturating_sub(1))
+        .collect();
+    let areas = body.split_by_breakpoints(xs, ys);
     for (panel, area) in fig.panels.iter().zip(areas) {
-        draw_panel(&area, panel)?;
+        draw_panel(&area, panel, mode)?;
     }
-    root.present().map_err(|e| e.to_string())
+    root.present().map_err(err)
 }
 
-fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &Panel) -> Result<(), String> {
+fn draw_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    p: &Panel,
+    mode: Mode,
+) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     let finite = |v: &&(f64, f64, f64)| v.0.is_finite() && v.1.is_finite();
     let xs = p.series.iter().flat_map(|s| &s.points).filter(finite);
@@ -315,36 +355,38 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &Panel) -> R
     } else {
         padded(y_lo, y_hi, false)
     };
-    let mut chart = ChartBuilder::on(area)
-        .margin(12)
-        .caption(&p.title, ("sans-serif", 17))
-        .x_label_area_size(42)
-        .y_label_area_size(62)
+    let (width, _) = area.dim_in_pixel();
+    let entries = legend_entries(p);
+    let legend_width = width.saturating_sub(2 * LEGEND_MARGIN) as f64;
+    let below = legend_shape(&entries, legend_width, FONTS.legend).2;
+    let drawn = draw_frame(
+        area,
+        mode,
+        &Frame {
+            title: &p.title,
+            x_label: &p.x_label,
+            y_label: &p.y_label,
+            x: (x0, x1),
+            y: (y0, y1),
+            below,
+        },
+        &FONTS,
+    )?;
+    if empty {
+        let (_, _, pw, ph) = drawn.plot_rect;
+        return text::draw(
+            &drawn.plot,
+            mode,
+            &p.empty_note,
+            FONTS.tick + 1.0,
+            &RGBColor(120, 120, 120),
+            (pw / 2, ph / 2),
+            Place::CENTER,
+        );
+    }
+    let mut chart = ChartBuilder::on(&drawn.plot)
         .build_cartesian_2d(x0..x1, y0..y1)
         .map_err(e)?;
-    chart
-        .configure_mesh()
-        .x_desc(p.x_label.as_str())
-        .y_desc(p.y_label.as_str())
-        .axis_desc_style(("sans-serif", 15))
-        .label_style(("sans-serif", 12))
-        .x_labels(6)
-        .y_labels(6)
-        .light_line_style(WHITE.mix(0.0))
-        .draw()
-        .map_err(e)?;
-    if empty {
-        let (w, h) = area.dim_in_pixel();
-        area.draw_text(
-            &p.empty_note,
-            &TextStyle::from(("sans-serif", 14).into_font()).color(&RGBColor(120, 120, 120)),
-            (70, h as i32 / 2),
-        )
-        .map_err(e)?;
-        let _ = w;
-        return Ok(());
-    }
-    let mut labelled = false;
     for s in &p.series {
         let mut pts: Vec<(f64, f64, f64)> =
             s.points.iter().copied().filter(|v| finite(&v)).collect();
@@ -369,108 +411,40 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &Panel) -> R
                     }),
             )
             .map_err(e)?;
-        // The legend entry goes on the last element drawn (the markers where there are any).
-        let legend = !s.label.is_empty();
         let line = pts.iter().map(|v| (v.0, v.1));
-        let line_anno = match s.line {
-            Some(Dash::Solid) => Some(
+        match s.line.map(Dash::pattern) {
+            Some(None) => {
                 chart
                     .draw_series(LineSeries::new(line, line_style))
-                    .map_err(e)?,
-            ),
-            Some(Dash::Dashed) => Some(
+                    .map_err(e)?;
+            }
+            Some(Some((on, off))) => {
                 chart
-                    .draw_series(DashedLineSeries::new(line, 9, 6, line_style))
-                    .map_err(e)?,
-            ),
-            Some(Dash::Dotted) => Some(
-                chart
-                    .draw_series(DashedLineSeries::new(line, 2, 4, line_style))
-                    .map_err(e)?,
-            ),
-            None => None,
-        };
-        if let (Some(a), None, true) = (line_anno, s.marker, legend) {
-            add_legend(a, s);
-            labelled = true;
+                    .draw_series(DashedLineSeries::new(line, on, off, line_style))
+                    .map_err(e)?;
+            }
+            None => {}
         }
         if let Some(m) = s.marker {
             let fill = s.fill;
-            let a = chart
+            chart
                 .draw_series(pts.iter().map(|v| {
-                    let ring = outline(m, (0, 0));
+                    let ring = m.outline((0, 0), MARKER_RADIUS);
                     EmptyElement::at((v.0, v.1))
                         + Polygon::new(ring.clone(), fill.filled())
                         + PathElement::new(ring, BLACK.stroke_width(1))
                 }))
                 .map_err(e)?;
-            if legend {
-                add_legend(a, s);
-                labelled = true;
-            }
         }
     }
-    if labelled {
-        chart
-            .configure_series_labels()
-            .label_font(("sans-serif", 12))
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(150, 150, 150))
-            .position(match p.legend {
-                Legend::UpperLeft => SeriesLabelPosition::UpperLeft,
-                Legend::UpperRight => SeriesLabelPosition::UpperRight,
-                Legend::LowerRight => SeriesLabelPosition::LowerRight,
-            })
-            .draw()
-            .map_err(e)?;
-    }
-    Ok(())
-}
-
-const MARKER_RADIUS: f64 = 5.0;
-
-/// The legend entry of a series: its line sample and marker.
-fn add_legend<'a, DB: DrawingBackend + 'a>(
-    a: &mut plotters::chart::SeriesAnno<'a, DB>,
-    s: &Series,
-) {
-    let (marker, dash, fill, stroke) = (s.marker, s.line, s.fill, s.stroke);
-    a.label(s.label.as_str()).legend(move |(x, y)| {
-        // Three segments show the dash pattern (none without a line).
-        let segments: [(i32, i32); 3] = match dash {
-            Some(Dash::Solid) => [(0, 8), (7, 15), (14, 22)],
-            Some(Dash::Dashed) => [(0, 6), (9, 14), (17, 22)],
-            Some(Dash::Dotted) => [(0, 2), (10, 12), (20, 22)],
-            None => [(11, 11); 3],
-        };
-        let seg = |k: usize| {
-            PathElement::new(
-                vec![(segments[k].0, 0), (segments[k].1, 0)],
-                stroke.stroke_width(2),
-            )
-        };
-        let ring = match marker {
-            Some(m) => outline(m, (11, 0)),
-            None => vec![(11, 0)],
-        };
-        EmptyElement::at((x, y))
-            + seg(0)
-            + seg(1)
-            + seg(2)
-            + Polygon::new(ring.clone(), fill.filled())
-            + PathElement::new(ring, BLACK.stroke_width(1))
-    });
-}
-
-/// A marker's outline: its vertices around `at` (pixels), closed.
-fn outline(m: Marker, at: (i32, i32)) -> Vec<(i32, i32)> {
-    let mut v: Vec<(i32, i32)> = m
-        .vertices(MARKER_RADIUS)
-        .into_iter()
-        .map(|(x, y)| (x + at.0, y + at.1))
-        .collect();
-    v.push(v[0]);
-    v
+    draw_legend(
+        area,
+        mode,
+        &entries,
+        (LEGEND_MARGIN as i32, drawn.below_origin.1),
+        legend_width,
+        FONTS.legend,
+    )
 }
 
 /// The paper's Bq knots and colours: marker fills, and a darker ramp for lines.
@@ -695,30 +669,18 @@ pub fn figures(dir: &Path, rows: &[Row]) -> Vec<Figure> {
     let mut out = vec![fig02(&d, &singles)];
     // Fig. 4: single capsule against Ca.
     let mut panels = Vec::new();
-    for (title, y, key, legend) in [
+    for (title, y, key) in [
         (
             "(a) steady deformation",
-            "D_bar (steady D of the fit)",
+            "D\u{304} (steady D of the fit)",
             "D_bar",
-            Legend::UpperLeft,
         ),
-        ("(b) inclination", "θ (rad)", "theta", Legend::UpperRight),
-        (
-            "(c) loading time",
-            "t_L (units of t*)",
-            "t_L",
-            Legend::UpperRight,
-        ),
-        (
-            "(d) frequency",
-            "ω (units of 1/t*)",
-            "omega",
-            Legend::UpperLeft,
-        ),
+        ("(b) inclination", "θ (rad)", "theta"),
+        ("(c) loading time", "t_{L}/t*", "t_L"),
+        ("(d) frequency", "ω t*", "omega"),
     ] {
         let mut p = Panel::new(title, "Ca", y);
         p.series = by_bq(&singles, Marker::Circle, &col(key));
-        p.legend = legend;
         p.empty_note = SINGLE_NOTE.into();
         panels.push(p);
     }
@@ -734,9 +696,9 @@ pub fn figures(dir: &Path, rows: &[Row]) -> Vec<Figure> {
         .map(|i| {
             let key: &'static str = ["r1", "r2", "r3"][i - 1];
             let mut p = Panel::new(
-                &format!("({}) r{i}/R", ["a", "b", "c"][i - 1]),
+                &format!("({}) r_{{{i}}}/R", ["a", "b", "c"][i - 1]),
                 "Ca",
-                &format!("r{i}/R"),
+                &format!("r_{{{i}}}/R"),
             );
             p.series = by_bq(&singles, Marker::Circle, &move |r: &Row| {
                 let radius = r.get("R");
@@ -746,11 +708,6 @@ pub fn figures(dir: &Path, rows: &[Row]) -> Vec<Figure> {
                     r.get(&format!("{key}_err")) / radius,
                 )
             });
-            p.legend = if i == 1 {
-                Legend::UpperLeft
-            } else {
-                Legend::LowerRight
-            };
             p.empty_note = SINGLE_NOTE.into();
             p
         })
@@ -765,15 +722,15 @@ pub fn figures(dir: &Path, rows: &[Row]) -> Vec<Figure> {
     // Figs. 9–11, 13: one panel per φ against Ca_eff.
     let missing_eff = rows.iter().any(|r| !r.get("Ca_eff").is_finite());
     let x_eff = if missing_eff {
-        "Ca_eff = Ca μ_r (Ca where μ_r is missing)"
+        "Ca_{eff} = Ca μ_{r} (Ca where μ_{r} is missing)"
     } else {
-        "Ca_eff = Ca μ_r"
+        "Ca_{eff} = Ca μ_{r}"
     };
     for (name, title, y, key) in [
         (
             "fig09_deformation_vs_ca_eff",
             "Fig. 9: capsule-averaged steady deformation",
-            "⟨D_bar⟩ (capsule-averaged steady D)",
+            "⟨D\u{304}⟩ (capsule-averaged steady D)",
             "D_bar",
         ),
         (
@@ -785,13 +742,13 @@ pub fn figures(dir: &Path, rows: &[Row]) -> Vec<Figure> {
         (
             "fig11_loading_time_vs_ca_eff",
             "Fig. 11: capsule-averaged loading time",
-            "⟨t_L⟩ (units of t*)",
+            "⟨t_{L}⟩/t*",
             "t_L",
         ),
         (
             "fig13_frequency_vs_ca_eff",
             "Fig. 13: capsule-averaged frequency",
-            "⟨ω⟩ (units of 1/t*)",
+            "⟨ω⟩ t*",
             "omega",
         ),
     ] {
@@ -804,7 +761,11 @@ pub fn figures(dir: &Path, rows: &[Row]) -> Vec<Figure> {
         &d,
         "fig14_radii_vs_ca_eff",
         "Fig. 14: capsule-averaged main radii",
-        &[("⟨r1⟩/R", "r1"), ("⟨r2⟩/R", "r2"), ("⟨r3⟩/R", "r3")],
+        &[
+            ("⟨r_{1}⟩/R", "r1"),
+            ("⟨r_{2}⟩/R", "r2"),
+            ("⟨r_{3}⟩/R", "r3"),
+        ],
         x_eff,
         0,
     ));
@@ -836,11 +797,6 @@ fn per_phi(
                     r.get(&format!("{key}_err")) / scale,
                 )
             });
-            p.legend = if key == "D_bar" || key == "r1" {
-                Legend::UpperLeft
-            } else {
-                Legend::UpperRight
-            };
             panels.push(p);
         }
     }
@@ -851,7 +807,7 @@ fn per_phi(
     }
     Figure {
         name: name.into(),
-        title: format!("{title} against Ca_eff, one panel per φ"),
+        title: format!("{title} against Ca_{{eff}}, one panel per φ"),
         columns: if columns == 0 {
             groups.len().max(1)
         } else {
@@ -898,7 +854,6 @@ const MAX_MARKERS: usize = 60;
 
 fn fig02(d: &Data, singles: &[&Row]) -> Figure {
     let mut p = Panel::new("", "t/t*", "D");
-    p.legend = Legend::LowerRight;
     p.empty_note = SINGLE_NOTE.into();
     let near = runs_near_ca02(singles);
     let ca = near.as_ref().map(|n| n.0);
@@ -991,8 +946,7 @@ fn read_table(path: &Path) -> Option<Table> {
 }
 
 fn fig05(d: &Data, singles: &[&Row]) -> Figure {
-    let mut p = Panel::new("", "t/t*", "Σ_xz / (μ × shear rate)");
-    p.legend = Legend::LowerRight;
+    let mut p = Panel::new("", "t/t*", "Σ_{xz}/(μγ\u{307})");
     p.empty_note = "no suspension.csv (sxz_elastic, sxz_viscous, sxz_particle) in the single-capsule run folders".into();
     let near = runs_near_ca02(singles);
     let ca = near.as_ref().map(|n| n.0);
@@ -1050,7 +1004,7 @@ fn fig05(d: &Data, singles: &[&Row]) -> Figure {
     }
     time_figure(
         "fig05_particle_stress_vs_time",
-        "Fig. 5: single capsule, particle stress Σ_xz(t)",
+        "Fig. 5: single capsule, particle stress Σ_{xz}(t)",
         ca,
         p,
     )
@@ -1065,8 +1019,12 @@ fn fig08(d: &Data) -> Figure {
         .filter(|g| g.phi == 0.1 || g.phi == 0.4)
         .collect();
     let shown = if paper.len() == 2 { paper } else { groups };
-    let mut a = Panel::new("(a) against Ca", "Ca", "μ_r = μ_s/μ");
-    a.empty_note = "no μ_r in summary.csv (runs without the suspension stress)".into();
+    let mut a = Panel::new("(a) against Ca", "Ca", "μ_{r} = μ_{s}/μ");
+    a.empty_note = if shown.is_empty() {
+        "no suspension runs (N > 1) in summary.csv".into()
+    } else {
+        "no μ_r in summary.csv for the suspension runs (runs without the suspension stress)".into()
+    };
     a.series = by_bq_and_phi(d, &shown, &|_| true, &col("mu_r"));
     // (b) against φ at the largest Ca, with Einstein's and Batchelor's predictions.
     let ca_max = d
@@ -1078,10 +1036,9 @@ fn fig08(d: &Data) -> Figure {
     let mut b = Panel::new(
         &format!("(b) against φ at Ca = {}", fmt_num(ca_max)),
         "φ",
-        "μ_r = μ_s/μ",
+        "μ_{r} = μ_{s}/μ",
     );
-    b.legend = Legend::UpperLeft;
-    b.empty_note = a.empty_note.clone();
+    b.empty_note = format!("no μ_r in summary.csv at Ca = {}", fmt_num(ca_max));
     let rows: Vec<&Row> = d.rows.iter().filter(|r| r.get("Ca") == ca_max).collect();
     for bq in Data::bqs(&rows) {
         let mut s = series_of(
@@ -1116,9 +1073,11 @@ fn fig08(d: &Data) -> Figure {
                 Dash::Solid,
                 &(|p: f64| 1.0 + 2.5 * p) as &dyn Fn(f64) -> f64,
             ),
-            ("Batchelor 1 + 2.5φ + 5.2φ²", Dash::Dashed, &|p: f64| {
-                1.0 + 2.5 * p + 5.2 * p * p
-            }),
+            (
+                "Batchelor 1 + 2.5φ + 5.2φ^{2}",
+                Dash::Dashed,
+                &|p: f64| 1.0 + 2.5 * p + 5.2 * p * p,
+            ),
         ] {
             b.series.push(Series {
                 label: label.into(),
@@ -1139,7 +1098,7 @@ fn fig08(d: &Data) -> Figure {
 }
 
 fn fig12(d: &Data) -> Figure {
-    let mut p = Panel::new("", "Ca", "Σ^v_xz / Σ^p_xz");
+    let mut p = Panel::new("", "Ca", "Σ^{v}_{xz}/Σ^{p}_{xz}");
     p.empty_note = "no sigma_v_over_sigma_p in summary.csv for runs with Bq > 0".into();
     p.series = by_bq_and_phi(d, &d.groups(), &|r| r.get("Bq") > 0.0, &|r: &Row| {
         (r.get("Ca"), r.get("sigma_v_over_sigma_p"), f64::NAN)
@@ -1160,4 +1119,24 @@ pub fn plot_sweep(dir: &Path, out: &Path) -> Result<Vec<Written>> {
         .iter()
         .map(|f| write_figure(f, out))
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn long_titles_shrink_to_fit_their_figure() {
+        let title = "Fig. 9: capsule-averaged steady deformation against Ca_{eff}, one panel per φ";
+        // One grid panel (520 px) is narrower than this title at the full size.
+        let room = PANEL_SIZE.0 as f64 - 20.0;
+        assert!(text::width(title, TITLE_SIZE) > room);
+        let size = title_size(title, room);
+        assert!(
+            size < TITLE_SIZE && text::width(title, size) <= room,
+            "{size}"
+        );
+        // A title that fits keeps its size.
+        assert_eq!(title_size("Fig. 2", room), TITLE_SIZE);
+    }
 }

@@ -5,9 +5,11 @@
 
 pub mod figures;
 pub mod fit;
+pub mod frame;
 pub mod plot;
 pub mod small_deformation;
 pub mod stats;
+pub mod text;
 
 pub use fit::{
     doubts, fit_transient, fit_transient_with, transient_model, FitError, FitOptions, TransientFit,

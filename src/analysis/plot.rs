@@ -1,6 +1,8 @@
-//! Plot of the deformation D against t/t*: samples as markers and the transient fit
-//! ([`super::fit`]) as a line, one colour per series, as in Fig. 2 of Guglietta et al. (2023)
-//! (a single capsule at Ca = 0.2 for several Bq). Written as PNG and SVG with `plotters`.
+//! Plot of the deformation D against t/t*: samples as hollow markers on a thin light line, the
+//! transient fit ([`super::fit`]) as a thick line, one colour per series, as in Fig. 2 of
+//! Guglietta et al. (2023) (a single capsule at Ca = 0.2 for several Bq). Beside the axes, out
+//! of the data's way: the legend and, per series, the fitted D̄, t_L and ω with their errors,
+//! and whether the fit is to be trusted (and why not). Written as PNG and SVG with `plotters`.
 //!
 //! Text is laid out with DejaVu Sans, embedded in the binary (`assets/fonts/DejaVuSans.ttf`,
 //! Bitstream Vera licence, see `assets/fonts/DejaVuSans-LICENSE.txt`), so plotting needs no
@@ -15,9 +17,12 @@ use plotters::prelude::*;
 use plotters::style::{register_font, FontStyle};
 
 use super::fit::TransientFit;
+use super::frame::{draw_frame, draw_legend, legend_shape, padded, Dash, Entry, Fonts, Frame};
+use super::frame::{Marker, Sample};
+use super::text::{self, Mode, Place};
 
 /// DejaVu Sans 2.37 (Debian's fonts-dejavu-core), unmodified.
-static DEJAVU_SANS: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
+pub(crate) static DEJAVU_SANS: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 
 /// Number of points on which a fitted curve is drawn.
 const CURVE_POINTS: usize = 400;
@@ -33,6 +38,8 @@ pub struct DeformationSeries {
     pub values: Vec<f64>,
     /// Drawn as a line over the sampled time range when present.
     pub fit: Option<TransientFit>,
+    /// Why the fit is not to be trusted, or why there is none; None for a trusted fit.
+    pub note: Option<String>,
 }
 
 /// Size and title of the figure.
@@ -46,7 +53,7 @@ pub struct PlotOptions {
 impl Default for PlotOptions {
     fn default() -> Self {
         Self {
-            size: (800, 600),
+            size: (960, 600),
             title: None,
         }
     }
@@ -108,11 +115,11 @@ pub fn plot_deformation_with(
     };
     {
         let root = BitMapBackend::new(&files.png, options.size).into_drawing_area();
-        draw(root, series, options).map_err(draw_error(&files.png))?;
+        draw(root, series, options, Mode::Glyphs).map_err(draw_error(&files.png))?;
     }
     {
         let root = SVGBackend::new(&files.svg, options.size).into_drawing_area();
-        draw(root, series, options).map_err(draw_error(&files.svg))?;
+        draw(root, series, options, Mode::Spans).map_err(draw_error(&files.svg))?;
     }
     Ok(files)
 }
@@ -199,27 +206,119 @@ pub(crate) fn min_max(values: impl Iterator<Item = f64>) -> (f64, f64) {
     })
 }
 
-/// Axis range with a margin, never empty.
-pub(crate) fn padded(lo: f64, hi: f64, include_zero: bool) -> (f64, f64) {
-    let (lo, hi) = if include_zero {
-        (lo.min(0.0), hi.max(0.0))
-    } else {
-        (lo, hi)
-    };
-    let width = hi - lo;
-    if width > 0.0 {
-        (lo - 0.02 * width, hi + 0.06 * width)
-    } else {
-        let pad = 0.5 * lo.abs().max(1.0);
-        (lo - pad, hi + pad)
+/// At most this many markers per series (every k-th sample beyond).
+const MAX_MARKERS: usize = 80;
+
+const FONTS: Fonts = Fonts {
+    title: 17.0,
+    label: 17.0,
+    tick: 13.0,
+    legend: 13.5,
+};
+
+/// `c` mixed with white: `amount` = 0 is `c`, 1 is white.
+fn lighter(c: RGBColor, amount: f64) -> RGBColor {
+    let m = |v: u8| (v as f64 + amount * (255.0 - v as f64)).round() as u8;
+    RGBColor(m(c.0), m(c.1), m(c.2))
+}
+
+/// `value ± error` with the error to two significant digits and the value to the same place.
+pub fn with_error(value: f64, error: f64) -> String {
+    if !value.is_finite() {
+        return "—".into();
     }
+    if !error.is_finite() || error <= 0.0 {
+        return format!("{value:.4} (no error estimate)");
+    }
+    if error >= 1e3 * value.abs().max(1e-300) || error >= 1e4 {
+        return format!("{value:.3} ± {}", sci(error));
+    }
+    let d = (1.0 - error.log10().floor()).max(0.0) as usize;
+    if d > 6 {
+        return format!("{value:.6} ± {}", sci(error));
+    }
+    format!("{value:.d$} ± {error:.d$}")
+}
+
+/// m×10^e in markup ([`super::text`]), two significant digits.
+fn sci(v: f64) -> String {
+    let e = v.abs().log10().floor() as i32;
+    let m = v / 10f64.powi(e);
+    let exp = if e < 0 {
+        format!("−{}", -e)
+    } else {
+        e.to_string()
+    };
+    format!("{m:.1}×10^{{{exp}}}")
+}
+
+/// Splits `text` into lines no wider than `width` pixels at `size`, at spaces.
+fn wrap(text: &str, width: f64, size: f64) -> Vec<String> {
+    let mut lines = Vec::new();
+    let mut line = String::new();
+    for word in text.split_whitespace() {
+        let trial = if line.is_empty() {
+            word.to_string()
+        } else {
+            format!("{line} {word}")
+        };
+        if !line.is_empty() && text::width(&trial, size) > width {
+            lines.push(std::mem::replace(&mut line, word.to_string()));
+        } else {
+            line = trial;
+        }
+    }
+    if !line.is_empty() {
+        lines.push(line);
+    }
+    lines
+}
+
+/// The side panel's lines for one series: (markup, colour).
+fn fit_lines(s: &DeformationSeries) -> Vec<(String, RGBColor)> {
+    let dark = RGBColor(30, 30, 30);
+    let mut out = Vec::new();
+    match &s.fit {
+        Some(f) => {
+            out.push((
+                format!("D\u{304} = {}", with_error(f.d_bar, f.d_bar_err)),
+                dark,
+            ));
+            out.push((
+                format!("t_{{L}} = {} t*", with_error(f.t_l, f.t_l_err)),
+                dark,
+            ));
+            out.push((
+                format!("ω = {} /t*", with_error(f.omega, f.omega_err)),
+                dark,
+            ));
+            out.push((
+                format!("rms residual {}", sci(f.residual_rms.max(1e-300))),
+                RGBColor(90, 90, 90),
+            ));
+            match &s.note {
+                None => out.push(("converged".into(), RGBColor(0, 110, 40))),
+                Some(why) => out.push((format!("not converged: {why}"), RGBColor(190, 20, 20))),
+            }
+        }
+        None => out.push((
+            format!(
+                "fit not done: {}",
+                s.note.as_deref().unwrap_or("no fit given")
+            ),
+            RGBColor(190, 20, 20),
+        )),
+    }
+    out
 }
 
 fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     series: &[DeformationSeries],
     options: &PlotOptions,
+    mode: Mode,
 ) -> Result<(), String> {
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     let curves: Vec<Option<Vec<(f64, f64)>>> = series.iter().map(fit_curve).collect();
     let (t_lo, t_hi) = min_max(series.iter().flat_map(|s| s.times.iter().copied()));
     let (d_lo, d_hi) = min_max(
@@ -228,76 +327,96 @@ fn draw<DB: DrawingBackend>(
             .flat_map(|s| s.values.iter().copied())
             .chain(curves.iter().flatten().flatten().map(|&(_, d)| d)),
     );
-    let (x0, x1) = padded(t_lo, t_hi, t_lo >= 0.0);
+    let (x0, x1) = padded(t_lo, t_hi, false);
     let (y0, y1) = padded(d_lo, d_hi, true);
 
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
-    let mut builder = ChartBuilder::on(&root);
-    builder
-        .margin(20)
-        .x_label_area_size(50)
-        .y_label_area_size(70);
-    if let Some(title) = &options.title {
-        builder.caption(title, ("sans-serif", 22));
-    }
-    let mut chart = builder
+    root.fill(&WHITE).map_err(err)?;
+    let (w, _) = root.dim_in_pixel();
+    let side = (0.3 * w as f64).clamp(220.0, 320.0) as u32;
+    let (plot_area, side_area) = root.split_horizontally(w.saturating_sub(side));
+    let frame = Frame {
+        title: options.title.as_deref().unwrap_or(""),
+        x_label: "t/t*",
+        y_label: "D",
+        x: (x0, x1),
+        y: (y0, y1),
+        below: 0.0,
+    };
+    let drawn = draw_frame(&plot_area, mode, &frame, &FONTS)?;
+    let mut chart = ChartBuilder::on(&drawn.plot)
         .build_cartesian_2d(x0..x1, y0..y1)
-        .map_err(|e| e.to_string())?;
-    chart
-        .configure_mesh()
-        .x_desc("t/t*")
-        .y_desc("D")
-        .axis_desc_style(("sans-serif", 18))
-        .label_style(("sans-serif", 14))
-        .light_line_style(WHITE.mix(0.0))
-        .draw()
-        .map_err(|e| e.to_string())?;
-
+        .map_err(err)?;
     for (index, (s, curve)) in series.iter().zip(&curves).enumerate() {
         let color = PALETTE[index % PALETTE.len()];
-        let markers = chart
+        let pale = lighter(color, 0.55);
+        let samples = s.times.iter().copied().zip(s.values.iter().copied());
+        chart
+            .draw_series(LineSeries::new(samples.clone(), pale.stroke_width(1)))
+            .map_err(err)?;
+        let stride = s.times.len().div_ceil(MAX_MARKERS).max(1);
+        chart
             .draw_series(
-                s.times
-                    .iter()
-                    .zip(&s.values)
-                    .map(move |(&t, &d)| Circle::new((t, d), 3, color.stroke_width(1))),
+                samples
+                    .step_by(stride)
+                    .map(|p| Circle::new(p, 3, color.stroke_width(1))),
             )
-            .map_err(|e| e.to_string())?;
-        let label = if s.label.is_empty() {
-            format!("series {}", index + 1)
-        } else {
-            s.label.clone()
-        };
-        markers.label(label);
-        if curve.is_some() {
-            markers.legend(move |(x, y)| {
-                EmptyElement::at((x, y))
-                    + PathElement::new(vec![(0, 0), (20, 0)], color.stroke_width(2))
-                    + Circle::new((10, 0), 3, color.stroke_width(1))
-            });
-        } else {
-            markers.legend(move |(x, y)| {
-                EmptyElement::at((x, y)) + Circle::new((10, 0), 3, color.stroke_width(1))
-            });
-        }
+            .map_err(err)?;
         if let Some(points) = curve {
             chart
                 .draw_series(LineSeries::new(
                     points.iter().copied(),
                     color.stroke_width(2),
                 ))
-                .map_err(|e| e.to_string())?;
+                .map_err(err)?;
         }
     }
-    chart
-        .configure_series_labels()
-        .label_font(("sans-serif", 15))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::LowerRight)
-        .draw()
-        .map_err(|e| e.to_string())?;
-    root.present().map_err(|e| e.to_string())?;
+
+    // The side panel: legend, then per series the fitted values.
+    let (sw, _) = side_area.dim_in_pixel();
+    let width = sw as f64 - 16.0;
+    let mut y = drawn.plot_rect.1;
+    for (index, s) in series.iter().enumerate() {
+        let color = PALETTE[index % PALETTE.len()];
+        let label = if s.label.is_empty() {
+            format!("series {}", index + 1)
+        } else {
+            s.label.clone()
+        };
+        let mut entries = vec![Entry {
+            label: format!("{label}, data"),
+            sample: Sample {
+                line: Some((lighter(color, 0.55), Dash::Solid, 1)),
+                marker: Some((Marker::Circle, None, color)),
+            },
+        }];
+        if s.fit.is_some() {
+            entries.push(Entry {
+                label: "fit D\u{304}[1 − exp(−t/t_{L}) cos ωt]".into(),
+                sample: Sample {
+                    line: Some((color, Dash::Solid, 2)),
+                    marker: None,
+                },
+            });
+        }
+        draw_legend(&side_area, mode, &entries, (0, y), width, FONTS.legend)?;
+        y += legend_shape(&entries, width, FONTS.legend).2 as i32 + 4;
+        for (line, colour) in fit_lines(s) {
+            for part in wrap(&line, width - 8.0, FONTS.legend) {
+                text::draw(
+                    &side_area,
+                    mode,
+                    &part,
+                    FONTS.legend,
+                    &colour,
+                    (8, y),
+                    Place::LEFT_TOP,
+                )?;
+                y += (1.45 * FONTS.legend) as i32;
+            }
+        }
+        y += 14;
+    }
+    root.present().map_err(err)?;
     Ok(())
 }
 
@@ -331,17 +450,41 @@ mod tests {
                     times,
                     values,
                     fit,
+                    note: None,
                 }
             })
             .collect()
     }
 
-    fn svg_polylines_with_stroke(svg: &str, (r, g, b): (u8, u8, u8)) -> usize {
+    /// Polylines of colour `(r, g, b)` and stroke width `width`.
+    fn svg_polylines(svg: &str, (r, g, b): (u8, u8, u8), width: u32) -> usize {
         let stroke = format!("stroke=\"#{r:02X}{g:02X}{b:02X}\"");
+        let width = format!("stroke-width=\"{width}\"");
         svg.split("<polyline")
             .skip(1)
-            .filter(|el| el.split('>').next().unwrap_or("").contains(&stroke))
+            .map(|el| el.split('>').next().unwrap_or(""))
+            .filter(|head| head.contains(&stroke) && head.contains(&width))
             .count()
+    }
+
+    /// The text of all text elements, concatenated.
+    fn svg_text(svg: &str) -> String {
+        svg.split("<text")
+            .skip(1)
+            .filter_map(|el| el.split_once('>'))
+            .map(|(_, rest)| {
+                rest.split("</text>")
+                    .next()
+                    .unwrap_or("")
+                    .trim()
+                    .to_string()
+            })
+            .collect()
+    }
+
+    fn pale(i: usize) -> (u8, u8, u8) {
+        let c = lighter(PALETTE[i % PALETTE.len()], 0.55);
+        (c.0, c.1, c.2)
     }
 
     #[test]
@@ -384,18 +527,25 @@ mod tests {
             .count();
         assert!(dark > 1000, "{dark} dark pixels");
 
-        // SVG: a document with, per series, the fit's line and its legend line, markers as
-        // circles, the axis labels and legend entries as text.
+        // SVG: a document with, per series, the fit's thick line and its legend sample, the
+        // data as a thin pale line (and its legend sample) with hollow circles, the axis
+        // labels, legend entries and fitted values as text.
         let svg = std::fs::read_to_string(&files.svg).unwrap();
         assert!(svg.contains("<svg"));
         for (i, s) in series.iter().enumerate() {
-            assert_eq!(
-                svg_polylines_with_stroke(&svg, series_color(i)),
-                2,
-                "series {i}"
-            );
+            assert_eq!(svg_polylines(&svg, series_color(i), 2), 2, "series {i}");
+            assert_eq!(svg_polylines(&svg, pale(i), 1), 2, "series {i}");
             assert!(svg.contains(&s.label), "legend entry {:?}", s.label);
+            let f = s.fit.unwrap();
+            // (Compared without spaces: a long line wraps in the side panel.)
+            let squeeze = |t: &str| t.split_whitespace().collect::<String>();
+            let shown = squeeze(&svg_text(&svg));
+            let d_bar = text::plain(&format!("D = {}", with_error(f.d_bar, f.d_bar_err)));
+            assert!(shown.contains(&squeeze(&d_bar)), "{d_bar} on the figure");
+            let t_l = text::plain(&format!("tL = {} t*", with_error(f.t_l, f.t_l_err)));
+            assert!(shown.contains(&squeeze(&t_l)), "{t_l} on the figure");
         }
+        assert_eq!(svg.matches("\nconverged\n").count(), 3);
         let circles = svg.matches("<circle").count();
         assert!(circles >= 3 * 60, "{circles} circles");
         let text_lines: Vec<&str> = svg.lines().map(str::trim).collect();
@@ -411,12 +561,28 @@ mod tests {
         let dir = scratch("nofit");
         let mut series = fig2_series();
         series[1].fit = None;
+        series[1].note = Some("too few samples".into());
+        series[2].note = Some("t_L exceeds the run".into());
         let files = plot_deformation(&series, &dir.join("d")).unwrap();
         let svg = std::fs::read_to_string(&files.svg).unwrap();
-        assert_eq!(svg_polylines_with_stroke(&svg, series_color(0)), 2);
-        assert_eq!(svg_polylines_with_stroke(&svg, series_color(1)), 0);
-        assert_eq!(svg_polylines_with_stroke(&svg, series_color(2)), 2);
+        assert_eq!(svg_polylines(&svg, series_color(0), 2), 2);
+        assert_eq!(svg_polylines(&svg, series_color(1), 2), 0);
+        assert_eq!(svg_polylines(&svg, series_color(2), 2), 2);
+        // Why there is no fit, or why it is not trusted, is on the figure.
+        assert!(svg.contains("fit not done: too few samples"));
+        assert!(svg.contains("not converged: t_L exceeds the run"));
+        assert_eq!(svg.matches("\nconverged\n").count(), 1);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn values_carry_their_errors_to_two_digits() {
+        assert_eq!(with_error(0.29076, 7.3e-4), "0.29076 ± 0.00073");
+        assert_eq!(with_error(2.2767, 0.0092), "2.2767 ± 0.0092");
+        assert_eq!(with_error(12.345, 1.5), "12.3 ± 1.5");
+        assert_eq!(with_error(1234.5, 25.0), "1234 ± 25");
+        assert_eq!(with_error(0.0005, 1e11), "0.001 ± 1.0×10^{11}");
+        assert_eq!(with_error(0.3, f64::NAN), "0.3000 (no error estimate)");
     }
 
     #[test]

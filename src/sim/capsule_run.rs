@@ -769,10 +769,15 @@ pub fn fit_run(dir: &Path, quiet: bool) -> Result<serde_json::Value> {
         label: if series.times.len() == 1 {
             "D".into()
         } else {
-            format!("<D> over {} capsules", series.times.len())
+            format!("⟨D⟩ over {} capsules", series.times.len())
         },
         times,
         values: mean,
+        note: match (&avg, &avg_error) {
+            (_, Some(e)) => Some(e.clone()),
+            (Some(_), None) if !avg_ok => Some(avg_doubts.join("; ")),
+            _ => None,
+        },
         fit: avg,
     }];
     analysis::plot_deformation(&plot, &dir.join("fit")).context("plotting D(t)")?;
