@@ -127,6 +127,23 @@ pub enum Command {
         /// Height of each view in pixels.
         #[arg(long, default_value_t = 600)]
         height: u32,
+        /// Face colours: auto (by capsule in a suspension, uniform for one capsule), uniform,
+        /// capsule, or a face field of the snapshot through a colour map with a colour bar
+        /// (energy_density, area_ratio, I1, I2, elastic_tension, viscous_tension: tensions as
+        /// the mean tension, half the trace).
+        #[arg(long, default_value = "auto")]
+        color: String,
+        /// A frame per snapshot into DIR/frames (or --out FOLDER), over one common frame and
+        /// colour range.
+        #[arg(long)]
+        all: bool,
+        /// Also join the frames into a movie with ffmpeg (implies --all): FILE (.mp4, or .gif),
+        /// default DIR/membranes.mp4.
+        #[arg(long, num_args = 0..=1, default_missing_value = "DIR/membranes.mp4", value_name = "FILE")]
+        movie: Option<PathBuf>,
+        /// Frames per second of the movie.
+        #[arg(long, default_value_t = 10)]
+        fps: u32,
     },
     /// Time the complete fluid step against a memory-bandwidth roofline.
     Bench {
@@ -327,9 +344,36 @@ pub fn main() -> Result<()> {
             step,
             out,
             height,
+            color,
+            all,
+            movie,
+            fps,
         } => {
-            let path = crate::render::render_run(&dir, step, out.as_deref(), height)?;
-            eprintln!("wrote {}", path.display());
+            let options = crate::render::RenderOptions {
+                height,
+                colouring: (color != "auto").then(|| crate::render::Colouring::parse(&color)),
+            };
+            if all || movie.is_some() {
+                anyhow::ensure!(
+                    step.is_none(),
+                    "--step picks one snapshot; --all and --movie draw every one"
+                );
+                let folder = out.unwrap_or_else(|| dir.join("frames"));
+                let frames = crate::render::render_all(&dir, &folder, &options)?;
+                eprintln!("wrote {} frames into {}", frames.len(), folder.display());
+                if let Some(movie) = movie {
+                    let movie = if movie.as_os_str() == "DIR/membranes.mp4" {
+                        dir.join("membranes.mp4")
+                    } else {
+                        movie
+                    };
+                    crate::render::make_movie(&frames, &movie, fps)?;
+                    eprintln!("wrote {}", movie.display());
+                }
+            } else {
+                let path = crate::render::render_run(&dir, step, out.as_deref(), &options)?;
+                eprintln!("wrote {}", path.display());
+            }
         }
         Command::Bench {
             config: Some(cfg),

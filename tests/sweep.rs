@@ -239,6 +239,104 @@ fn sweep_runs_skips_finished_points_and_resumes_interrupted_ones() {
         !o.status.success() && err.contains("step 7") && err.contains("0, 216, 432"),
         "{err}"
     );
+    // Coloured by a face field, with a colour bar; a field the snapshot lacks is named with
+    // the ones it has.
+    let field = dir.join("e.png");
+    ok(bin()
+        .arg("render")
+        .arg(&point)
+        .args(["--color", "energy_density", "--out"])
+        .arg(&field)
+        .output()
+        .unwrap());
+    let (wf, _, pixels) = decode_png(&field);
+    assert!(wf > w, "a colour bar widens the picture: {wf} vs {w}");
+    // viridis' dark end (68, 1, 84) and bright end (253, 231, 37) are both there (the bar).
+    let near = |p: &[u8], c: [u8; 3]| (0..3).all(|k| (p[k] as i32 - c[k] as i32).abs() < 6);
+    assert!(pixels.chunks_exact(3).any(|p| near(p, [68, 1, 84])));
+    assert!(pixels.chunks_exact(3).any(|p| near(p, [253, 231, 37])));
+    let o = bin()
+        .arg("render")
+        .arg(&point)
+        .args(["--color", "bogus"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("--color bogus") && err.contains("energy_density"),
+        "{err}"
+    );
+    // Every snapshot as a frame of one size.
+    let frames = dir.join("frames");
+    ok(bin()
+        .arg("render")
+        .arg(&point)
+        .args(["--all", "--height", "120", "--out"])
+        .arg(&frames)
+        .output()
+        .unwrap());
+    let mut names: Vec<String> = std::fs::read_dir(&frames)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    let snapshots = std::fs::read_dir(point.join("vtk"))
+        .unwrap()
+        .filter(|e| {
+            let n = e.as_ref().unwrap().file_name();
+            n.to_string_lossy().starts_with("membranes_")
+        })
+        .count();
+    assert_eq!(names.len(), snapshots, "{names:?}");
+    let sizes: Vec<(u32, u32)> = names
+        .iter()
+        .map(|n| {
+            let (w, h, _) = decode_png(&frames.join(n));
+            (w, h)
+        })
+        .collect();
+    assert!(sizes.windows(2).all(|p| p[0] == p[1]), "{sizes:?}");
+    // --movie: without ffmpeg it says so (the frames stay); with one, it is called on the
+    // frames' concat list and writes the movie.
+    let fake = dir.join("fakebin");
+    std::fs::create_dir_all(&fake).unwrap();
+    let o = bin()
+        .arg("render")
+        .arg(&point)
+        .args(["--movie", "--height", "120"])
+        .env("PATH", &fake)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success()
+            && err.contains("needs ffmpeg on PATH")
+            && point.join("frames").is_dir(),
+        "{err}"
+    );
+    let script = fake.join("ffmpeg");
+    std::fs::write(
+        &script,
+        // (PATH holds only this folder: the script uses shell built-ins alone.)
+        "#!/bin/sh\necho \"$@\" > \"${0%/*}/args\"\nfor last; do :; done\necho movie > \"$last\"\n",
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&script, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let movie = dir.join("m.gif");
+    ok(bin()
+        .arg("render")
+        .arg(&point)
+        .args(["--height", "120", "--fps", "5", "--movie"])
+        .arg(&movie)
+        .env("PATH", &fake)
+        .output()
+        .unwrap());
+    assert!(movie.is_file());
+    let args = std::fs::read_to_string(fake.join("args")).unwrap();
+    assert!(args.contains("concat") && args.contains("fps=5"), "{args}");
+    let list = std::fs::read_to_string(point.join("frames/frames.txt")).unwrap();
+    assert_eq!(list.matches("file '").count(), snapshots + 1, "{list}");
     std::fs::remove_dir_all(&dir).ok();
 }
 

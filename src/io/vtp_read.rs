@@ -1,7 +1,8 @@
 //! Reads back the triangle surfaces that [`super::vtk::write_vtp`] writes: a PolyData piece
 //! with `Points` (Float64, 3 components) and `Polys` (`connectivity`, `offsets`, Int64) in
 //! appended raw little-endian binary with UInt64 block headers, plus the Int64 point array
-//! `capsule` when present. Only that layout is accepted; anything else (other encodings,
+//! `capsule` and the Float64 cell arrays (face fields: energy density, area ratio, invariants,
+//! tensions) when present. Only that layout is accepted; anything else (other encodings,
 //! compressed or truncated files, out-of-range indices, non-triangles) is an error that says
 //! what is wrong, never a panic.
 
@@ -14,6 +15,21 @@ pub struct Surface {
     pub triangles: Vec<[u32; 3]>,
     /// Capsule index of each point (the `capsule` point array), if the file has one.
     pub capsule: Option<Vec<i64>>,
+    /// Scalar face fields by name, one value per triangle: the file's one-component Float64
+    /// cell arrays as they are, and of each nine-component one (a membrane tension tensor)
+    /// the mean tension, half its trace (the tensor is tangential, so the trace is the sum of
+    /// the two principal tensions).
+    pub cell_fields: Vec<(String, Vec<f64>)>,
+}
+
+impl Surface {
+    /// The face field `name`, if the file has it.
+    pub fn cell_field(&self, name: &str) -> Option<&[f64]> {
+        self.cell_fields
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| v.as_slice())
+    }
 }
 
 /// Why a `.vtp` could not be read.
@@ -76,6 +92,7 @@ pub fn read_surface(path: &Path) -> Result<Surface, VtpError> {
         points: Vec::new(),
         triangles: Vec::new(),
         capsule: Some(Vec::new()),
+        cell_fields: Vec::new(),
     };
     let mut pieces = 0;
     for tag in text.split('<').filter(|t| t.starts_with("Piece ")) {
@@ -92,6 +109,20 @@ pub fn read_surface(path: &Path) -> Result<Surface, VtpError> {
         match (&mut out.capsule, piece.capsule) {
             (Some(all), Some(ids)) => all.extend(ids),
             (c, _) => *c = None,
+        }
+        // Fields every piece has, joined in piece order.
+        if pieces == 0 {
+            out.cell_fields = piece.cell_fields;
+        } else {
+            out.cell_fields.retain_mut(|(name, all)| {
+                match piece.cell_fields.iter().find(|(n, _)| n == name) {
+                    Some((_, v)) => {
+                        all.extend(v);
+                        true
+                    }
+                    None => false,
+                }
+            });
         }
         out.points.extend(piece.points);
         pieces += 1;
@@ -246,10 +277,26 @@ pub fn parse_vtp(bytes: &[u8]) -> Result<Surface, String> {
         Some(a) => Some(i64s(block(a, "Int64", 1, n_points)?)),
         None => None,
     };
+    let mut cell_fields = Vec::new();
+    for (_, a) in arrays
+        .iter()
+        .filter(|(s, a)| s == "CellData" && a.ty == "Float64")
+    {
+        let values = match a.components {
+            1 => f64s(block(a, "Float64", 1, n_polys)?),
+            9 => f64s(block(a, "Float64", 9, n_polys)?)
+                .chunks_exact(9)
+                .map(|t| 0.5 * (t[0] + t[4] + t[8]))
+                .collect(),
+            _ => continue,
+        };
+        cell_fields.push((a.name.clone(), values));
+    }
     Ok(Surface {
         points,
         triangles,
         capsule,
+        cell_fields,
     })
 }
 
@@ -272,7 +319,12 @@ mod tests {
         let tris = vec![[0, 1, 2], [0, 1, 3], [1, 2, 3]];
         let cap = vec![0i64, 0, 1, 1];
         let force = vec![0.5; 12];
-        let w = vec![1.0; 3];
+        let w = vec![1.0, 2.0, 3.0];
+        // Tension tensors diag(1, 2, 0), diag(3, 3, 0) and an off-diagonal one.
+        let mut tension = vec![0.0; 27];
+        (tension[0], tension[4]) = (1.0, 2.0);
+        (tension[9], tension[13]) = (3.0, 3.0);
+        (tension[19], tension[21], tension[26]) = (5.0, 5.0, 4.0);
         write_vtp(
             &p,
             &points,
@@ -289,17 +341,28 @@ mod tests {
                     data: &cap,
                 },
             ],
-            &[Array::F64 {
-                name: "energy_density",
-                components: 1,
-                data: &w,
-            }],
+            &[
+                Array::F64 {
+                    name: "energy_density",
+                    components: 1,
+                    data: &w,
+                },
+                Array::F64 {
+                    name: "elastic_tension",
+                    components: 9,
+                    data: &tension,
+                },
+            ],
         )
         .unwrap();
         let s = read_vtp(&p).unwrap();
         assert_eq!(s.points, points);
         assert_eq!(s.triangles, tris);
         assert_eq!(s.capsule, Some(cap));
+        // Face fields: as written, and a tensor's mean tension (half its trace).
+        assert_eq!(s.cell_field("energy_density"), Some(&w[..]));
+        assert_eq!(s.cell_field("elastic_tension"), Some(&[1.5, 3.0, 2.0][..]));
+        assert_eq!(s.cell_field("force"), None);
 
         let bytes = std::fs::read(&p).unwrap();
         // Truncations anywhere (but the final newline): errors, no panics.
