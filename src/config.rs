@@ -46,12 +46,8 @@ pub enum BoundaryZ {
     Periodic,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Precision {
-    F64,
-    F32,
-}
+/// Storage precision of the populations (defined with the storage, [`crate::fluid::storage`]).
+pub use crate::fluid::storage::Precision;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -241,15 +237,8 @@ fn default_seed() -> u64 {
     1
 }
 
-/// IB interpolation kernel.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum KernelKind {
-    #[default]
-    TwoPoint,
-    Peskin3,
-    Peskin4,
-}
+/// IB interpolation kernel (defined with its delta functions, [`crate::ibm::kernel`]).
+pub use crate::ibm::kernel::KernelKind;
 
 /// `[ibm]`: immersed-boundary coupling.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -346,9 +335,31 @@ pub struct Config {
     pub ibm: Ibm,
     #[serde(default)]
     pub contact: Contact,
-    /// `[stability]`: limits of the instability checks ([`crate::sim::stability::Limits`]).
+    /// `[stability]`: limits of the instability checks ([`Limits`]).
     #[serde(default)]
-    pub stability: crate::sim::stability::Limits,
+    pub stability: Limits,
+}
+
+impl Config {
+    /// Shear rate γ̇ (1/step) the configuration implies, 0 when none is imposed: from the
+    /// Reynolds number γ̇R²/ν with ν = (τ − ½)/3 where there are capsules, else as given.
+    pub fn shear_rate(&self) -> f64 {
+        let nu = (self.domain.tau - 0.5) / 3.0;
+        match (self.flow.reynolds, self.flow.shear_rate, &self.capsule) {
+            (Some(re), _, Some(cap)) => re * nu / (cap.radius * cap.radius),
+            (_, Some(g), _) => g,
+            _ => 0.0,
+        }
+    }
+
+    /// Wall speed U_w = γ̇H/2 with H = Nz (top wall +x, bottom −x; 0 in a periodic box).
+    pub fn wall_speed(&self) -> f64 {
+        if self.domain.boundary_z == BoundaryZ::Walls {
+            self.shear_rate() * self.domain.size[2] as f64 / 2.0
+        } else {
+            0.0
+        }
+    }
 }
 
 /// Where each key was given, for messages: a line of the file or a `--set`.
@@ -574,7 +585,7 @@ fn validate(l: &Loaded) -> Result<(), ConfigError> {
     }
     if c.domain.boundary_z == BoundaryZ::Periodic
         && c.flow.initial == Initial::Couette
-        && crate::units::shear_rate_of(c) > 0.0
+        && c.shear_rate() > 0.0
     {
         return err("flow.initial", "a periodic box has no walls to shear it: use initial = \"rest\" or boundary_z = \"walls\"".into());
     }
@@ -692,7 +703,7 @@ fn validate(l: &Loaded) -> Result<(), ConfigError> {
                 );
             }
         }
-        if crate::units::shear_rate_of(c) <= 0.0 {
+        if c.shear_rate() <= 0.0 {
             return err(
                 "flow.reynolds",
                 "capsules need a shear flow: set flow.reynolds or flow.shear_rate > 0".into(),
@@ -763,8 +774,9 @@ fn validate(l: &Loaded) -> Result<(), ConfigError> {
     if let Err((key, msg)) = c.stability.check() {
         return err(&format!("stability.{key}"), msg);
     }
-    let d = crate::units::Derived::from_config(c);
-    if d.wall_mach >= 0.1 && !c.flow.allow_high_mach {
+    let wall_speed = c.wall_speed();
+    let wall_mach = wall_speed * 3f64.sqrt();
+    if wall_mach >= 0.1 && !c.flow.allow_high_mach {
         let key = if c.flow.reynolds.is_some() {
             "flow.reynolds"
         } else {
@@ -775,11 +787,75 @@ fn validate(l: &Loaded) -> Result<(), ConfigError> {
             format!(
                 "wall Mach number U_w·√3 = {:.3} must stay below 0.1 for the LB to be accurate (U_w = {:.3e}); \
                  lower the shear or set flow.allow_high_mach = true",
-                d.wall_mach, d.wall_speed
+                wall_mach, wall_speed
             ),
         );
     }
     Ok(())
+}
+
+/// `[stability]`: limits of the instability checks (what each means and why the defaults:
+/// [`crate::sim::stability`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Limits {
+    /// Largest ∣ρ − 1∣ in any cell.
+    pub density_band: f64,
+    /// Largest local Mach number ∣u∣/c_s = ∣u∣√3.
+    pub max_mach: f64,
+    /// Largest relative drift of the total fluid mass from step 0.
+    pub mass_drift: f64,
+    /// Largest ∣V/V0 − 1∣ of a capsule.
+    pub volume_error: f64,
+    /// Smallest distance between nodes of different capsules, in Δx (0 disables this test).
+    pub min_gap: f64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            density_band: 0.1,
+            max_mach: 0.3,
+            mass_drift: 1e-6,
+            volume_error: 0.05,
+            min_gap: 0.05,
+        }
+    }
+}
+
+impl Limits {
+    /// The first limit outside its allowed range, as (key under `stability.`, message).
+    pub fn check(&self) -> Result<(), (&'static str, String)> {
+        let open01 = |v: f64| v.is_finite() && v > 0.0 && v < 1.0;
+        for (key, v) in [
+            ("density_band", self.density_band),
+            ("mass_drift", self.mass_drift),
+            ("volume_error", self.volume_error),
+        ] {
+            if !open01(v) {
+                return Err((key, format!("must be in (0, 1), got {v}")));
+            }
+        }
+        if !(self.max_mach.is_finite() && self.max_mach > 0.0 && self.max_mach <= 1.0) {
+            return Err((
+                "max_mach",
+                format!(
+                    "must be in (0, 1] (|u| beyond the sound speed is meaningless), got {}",
+                    self.max_mach
+                ),
+            ));
+        }
+        if !(self.min_gap.is_finite() && self.min_gap >= 0.0 && self.min_gap < 1.0) {
+            return Err((
+                "min_gap",
+                format!(
+                    "must be in [0, 1) lattice spacings (below the contact range δ0 = 1; 0 disables), got {}",
+                    self.min_gap
+                ),
+            ));
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]

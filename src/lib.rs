@@ -18,7 +18,6 @@ pub mod parallel;
 pub mod placement;
 pub mod provenance;
 pub mod render;
-pub mod shape;
 pub mod sim;
 pub mod sweep;
 pub mod units;

@@ -88,16 +88,6 @@ pub fn check_step_counts(c: &Config, d: &Derived) -> Result<(), String> {
     Ok(())
 }
 
-/// Shear rate γ̇ implied by a configuration (0 when none is imposed).
-pub fn shear_rate_of(c: &Config) -> f64 {
-    let nu = (c.domain.tau - 0.5) / 3.0;
-    match (c.flow.reynolds, c.flow.shear_rate, &c.capsule) {
-        (Some(re), _, Some(cap)) => re * nu / (cap.radius * cap.radius),
-        (_, Some(g), _) => g,
-        _ => 0.0,
-    }
-}
-
 /// Every derived lattice value of a run.
 #[derive(Debug, Clone, Serialize)]
 pub struct Derived {
@@ -160,10 +150,9 @@ impl Derived {
     pub fn from_config(c: &Config) -> Self {
         let nu = (c.domain.tau - 0.5) / 3.0;
         let mu = nu;
-        let g = shear_rate_of(c);
+        let g = c.shear_rate();
         let h = c.domain.size[2] as f64;
-        let walls = c.domain.boundary_z == crate::config::BoundaryZ::Walls;
-        let uw = if walls { g * h / 2.0 } else { 0.0 };
+        let uw = c.wall_speed();
         let capsule = c.capsule.as_ref().map(|cap| {
             let k_s = if g > 0.0 {
                 mu * g * cap.radius / cap.capillary

@@ -864,8 +864,7 @@ fn fig02(d: &Data, singles: &[&Row]) -> Figure {
                 continue;
             };
             let run = d.dir.join(&r.run);
-            let Ok(series) = crate::sim::capsule_run::read_capsules_csv(&run.join("capsules.csv"))
-            else {
+            let Ok(series) = super::series::read_capsules_csv(&run.join("capsules.csv")) else {
                 missing.push(format!("{}/capsules.csv", r.run));
                 continue;
             };

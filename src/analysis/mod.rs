@@ -7,6 +7,7 @@ pub mod figures;
 pub mod fit;
 pub mod frame;
 pub mod plot;
+pub mod series;
 pub mod small_deformation;
 pub mod stats;
 pub mod text;

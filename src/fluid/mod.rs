@@ -129,19 +129,9 @@ pub struct Fluid<S: Storage> {
 }
 
 /// The velocity of the last step of a fluid, as the immersed boundary interpolates it
-/// ([`Fluid::step_velocity_in_row`]), with prefetching.
+/// ([`Fluid::step_velocity_in_row`]), with prefetching (its `VelocityRows` is in
+/// [`crate::ibm`], the layer that reads it).
 pub struct StepVelocity<'a, S: Storage>(pub &'a Fluid<S>);
-
-impl<S: Storage> crate::ibm::VelocityRows for StepVelocity<'_, S> {
-    #[inline(always)]
-    fn at(&self, row: usize, x: usize) -> [f64; 3] {
-        self.0.step_velocity_in_row(row, x)
-    }
-    #[inline(always)]
-    fn prefetch(&self, row: usize, x: usize) {
-        self.0.prefetch_step_velocity(row, x)
-    }
-}
 
 /// Raw pointer that may be shared by the plane tasks: each task writes disjoint cells.
 #[derive(Clone, Copy)]

@@ -5,6 +5,15 @@
 //! storage keeps ~7 significant digits of the *deviation* from rest rather than of 1/3.
 
 use crate::lattice::{Lanes, Lanes32, Num};
+use serde::{Deserialize, Serialize};
+
+/// Storage precision of the populations.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Precision {
+    F64,
+    F32,
+}
 
 /// One cache line of cells as the vector kernel computes them: `L` lanes of the arithmetic
 /// type that goes with the storage (f64 lanes for f64 storage, f32 lanes for f32 storage,

@@ -681,7 +681,7 @@ fn checkpoints_resume_across_streaming_patterns() {
 /// two-lattice fluid (and the reverse) bitwise on the uninterrupted run.
 #[test]
 fn checkpoint_files_resume_across_streaming_patterns() {
-    use crate::config::Precision;
+    use crate::fluid::storage::Precision;
     use crate::io::checkpoint::Checkpoint;
     use crate::sim::{driver::restore_fluid, fluid_checkpoint, new_fluid_with, FluidSolver};
     let (size, w) = ([19, 6, 5], walls(0.02));

@@ -3,7 +3,17 @@
 //! unity on the integer lattice, Σ_j φ(x − j) = 1 for every x, and has Σ_j (x − j) φ(x − j) = 0,
 //! so spreading conserves force and interpolation is exact for linear fields.
 
-use crate::config::KernelKind;
+use serde::{Deserialize, Serialize};
+
+/// IB interpolation kernel: the two-point (linear) one, or Peskin's 3- and 4-point ones.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum KernelKind {
+    #[default]
+    TwoPoint,
+    Peskin3,
+    Peskin4,
+}
 
 /// Largest stencil width of any kernel (the 4-point one).
 pub const MAX_WIDTH: usize = 4;

@@ -12,9 +12,9 @@
 
 pub mod kernel;
 
-use crate::config::KernelKind;
 use crate::fluid::force::prefetch_cells;
 use crate::fluid::ForceField;
+pub use kernel::KernelKind;
 use kernel::{Delta, Period};
 use rayon::prelude::*;
 
@@ -444,6 +444,17 @@ pub trait VelocityRows: Sync {
     /// A hint that cell x of `row` will be read soon (none by default).
     #[inline(always)]
     fn prefetch(&self, _row: usize, _x: usize) {}
+}
+
+impl<S: crate::fluid::Storage> VelocityRows for crate::fluid::StepVelocity<'_, S> {
+    #[inline(always)]
+    fn at(&self, row: usize, x: usize) -> [f64; 3] {
+        self.0.step_velocity_in_row(row, x)
+    }
+    #[inline(always)]
+    fn prefetch(&self, row: usize, x: usize) {
+        self.0.prefetch_step_velocity(row, x)
+    }
 }
 
 impl<F: Fn(usize, usize) -> [f64; 3] + Sync> VelocityRows for F {

@@ -48,7 +48,7 @@ use super::reference::{FaceRef, Reference};
 use super::skalak::Skalak;
 use super::tensor::{cross, sub3, Lanes, Mat32, Real, Sym2, LANES};
 use super::volume::{add_area_forces, volume_about};
-use crate::shape::{analyse, Shape};
+use crate::membrane::shape::{analyse, Shape};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
@@ -948,7 +948,7 @@ impl Capsules {
         )
     }
 
-    /// Shape analysis ([`crate::shape::analyse`]) of every capsule, in parallel.
+    /// Shape analysis ([`crate::membrane::shape::analyse`]) of every capsule, in parallel.
     pub fn shapes(&self) -> Vec<Shape> {
         (0..self.len())
             .into_par_iter()

@@ -25,6 +25,7 @@ pub mod mesh_io;
 pub mod neo_hookean;
 pub mod reference;
 pub mod self_mobility;
+pub mod shape;
 pub mod skalak;
 pub mod tensor;
 pub mod volume;

@@ -535,7 +535,7 @@ mod tests {
     /// The two-point kernel's self-weight: 1 on a lattice node, 1/8 at a cell centre.
     #[test]
     fn self_mobility_weight_of_the_two_point_kernel() {
-        use crate::config::KernelKind;
+        use crate::ibm::KernelKind;
         let k = KernelKind::TwoPoint;
         assert!((k.self_weight([3.0, 4.0, 5.0]) - 1.0).abs() < 1e-15);
         assert!((k.self_weight([3.5, 4.5, 5.5]) - 0.125).abs() < 1e-15);

@@ -27,10 +27,10 @@
 //! order, as the run loop does.
 
 use super::{Blocks, Comm};
-use crate::config::KernelKind;
 use crate::fluid::{
     sum_wall_rows, FieldStats, Fluid, ForceField, RowStats, Storage, WallExchange, ZBoundary,
 };
+use crate::ibm::KernelKind;
 use crate::ibm::{self, Grid};
 use crate::lattice::{self, C, Q};
 use crate::sim::FluidSolver;

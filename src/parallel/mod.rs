@@ -22,7 +22,7 @@ pub use comm::{agree_signal, is_root, set_world, world, Comm, ThreadComm};
 pub use decomposition::{Blocks, Slabs};
 pub use fluid::DistributedFluid;
 
-use crate::config::Precision;
+use crate::fluid::storage::Precision;
 use crate::fluid::ZBoundary;
 use crate::sim::FluidSolver;
 use std::sync::Arc;

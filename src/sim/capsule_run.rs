@@ -7,11 +7,11 @@ use crate::analysis::{
 };
 use crate::config::{BoundaryZ, Law, Loaded, MeshSpec};
 use crate::io::checkpoint::Checkpoint;
-use crate::io::csv::{CsvWriter, Table};
+use crate::io::csv::CsvWriter;
 use crate::io::vtk::{self, Array};
+use crate::membrane::shape::Shape;
 use crate::membrane::{mesh_io, Capsules, LawKind, MembraneParams, Mesh};
 use crate::parallel::is_root;
-use crate::shape::Shape;
 use crate::sim::coupled::{Coupled, Stresslets, ViscousMove};
 use crate::sim::driver::{self, Outcome, RunOptions};
 use crate::sim::stability::{self, When};
@@ -558,42 +558,7 @@ fn warn_maxwell(d: &Derived) {
     }
 }
 
-/// Rows of a `capsules.csv` by capsule: (time, column values).
-pub struct CapsuleSeries {
-    pub times: Vec<Vec<f64>>,
-    pub columns: Vec<Vec<Vec<f64>>>,
-    pub header: Vec<String>,
-}
-
-/// Reads `capsules.csv` into per-capsule series.
-pub fn read_capsules_csv(path: &Path) -> Result<CapsuleSeries> {
-    let table = Table::read(path)?;
-    let (ti, ci) = (
-        table.index("time").context("no time column")?,
-        table.index("capsule").context("no capsule column")?,
-    );
-    let mut times: Vec<Vec<f64>> = Vec::new();
-    let mut columns: Vec<Vec<Vec<f64>>> = Vec::new();
-    for v in &table.rows {
-        let c = v[ci] as usize;
-        while times.len() <= c {
-            times.push(Vec::new());
-            columns.push(vec![Vec::new(); table.header.len()]);
-        }
-        times[c].push(v[ti]);
-        for (k, x) in v.iter().enumerate() {
-            columns[c][k].push(*x);
-        }
-    }
-    if times.is_empty() {
-        bail!("{}: no capsule rows", path.display());
-    }
-    Ok(CapsuleSeries {
-        times,
-        columns,
-        header: table.header,
-    })
-}
+pub use crate::analysis::series::{read_capsules_csv, CapsuleSeries};
 
 /// Writes `summary.json`: inputs and the steady values (mean over the last fifth) of D, θ and
 /// the radii, averaged over capsules with err = std/√N; for one capsule err is the error of

@@ -8,8 +8,8 @@
 //! 4. interpolate the velocity of the step (with the half-force correction) to every node and
 //!    move it, x_i ← x_i + u(x_i) Δt.
 
-use crate::config::KernelKind;
 use crate::contact::{contact_forces, ContactBox, ContactParams, ContactStats};
+use crate::ibm::KernelKind;
 use crate::ibm::{self, Grid, WallError};
 pub use crate::membrane::self_mobility::ViscousMove;
 use crate::membrane::Capsules;

@@ -1,7 +1,8 @@
 //! The fluid behind a trait object, so the storage precision is a run-time choice.
 
-use crate::config::{KernelKind, Precision};
+use crate::fluid::storage::Precision;
 use crate::fluid::{FieldStats, Fluid, ForceField, Storage, Streaming, ZBoundary};
+use crate::ibm::KernelKind;
 use crate::ibm::{self, Grid};
 
 /// What the run loop and the immersed boundary need from the fluid.

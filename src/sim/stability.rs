@@ -53,73 +53,11 @@ use crate::sim::coupled::Coupled;
 use crate::sim::FluidSolver;
 use crate::units::Derived;
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::fmt;
 use std::path::PathBuf;
 
-/// `[stability]`: limits of the instability checks (module doc: what each means and why the
-/// defaults).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Limits {
-    /// Largest ∣ρ − 1∣ in any cell.
-    pub density_band: f64,
-    /// Largest local Mach number ∣u∣/c_s = ∣u∣√3.
-    pub max_mach: f64,
-    /// Largest relative drift of the total fluid mass from step 0.
-    pub mass_drift: f64,
-    /// Largest ∣V/V0 − 1∣ of a capsule.
-    pub volume_error: f64,
-    /// Smallest distance between nodes of different capsules, in Δx (0 disables this test).
-    pub min_gap: f64,
-}
-
-impl Default for Limits {
-    fn default() -> Self {
-        Self {
-            density_band: 0.1,
-            max_mach: 0.3,
-            mass_drift: 1e-6,
-            volume_error: 0.05,
-            min_gap: 0.05,
-        }
-    }
-}
-
-impl Limits {
-    /// The first limit outside its allowed range, as (key under `stability.`, message).
-    pub fn check(&self) -> Result<(), (&'static str, String)> {
-        let open01 = |v: f64| v.is_finite() && v > 0.0 && v < 1.0;
-        for (key, v) in [
-            ("density_band", self.density_band),
-            ("mass_drift", self.mass_drift),
-            ("volume_error", self.volume_error),
-        ] {
-            if !open01(v) {
-                return Err((key, format!("must be in (0, 1), got {v}")));
-            }
-        }
-        if !(self.max_mach.is_finite() && self.max_mach > 0.0 && self.max_mach <= 1.0) {
-            return Err((
-                "max_mach",
-                format!(
-                    "must be in (0, 1] (|u| beyond the sound speed is meaningless), got {}",
-                    self.max_mach
-                ),
-            ));
-        }
-        if !(self.min_gap.is_finite() && self.min_gap >= 0.0 && self.min_gap < 1.0) {
-            return Err((
-                "min_gap",
-                format!(
-                    "must be in [0, 1) lattice spacings (below the contact range δ0 = 1; 0 disables), got {}",
-                    self.min_gap
-                ),
-            ));
-        }
-        Ok(())
-    }
-}
+pub use crate::config::Limits;
 
 /// The step (and time) a check refers to.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
