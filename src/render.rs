@@ -94,18 +94,13 @@ pub struct Image {
 const BASE: [f64; 3] = [222.0, 92.0, 74.0];
 const BACKGROUND: [u8; 3] = [255, 255, 255];
 
-/// Colours of the capsules of a suspension (Tableau 10 without its grey), cycled by index.
-const CAPSULE_COLOURS: [[f64; 3]; 9] = [
-    [31.0, 119.0, 180.0],
-    [255.0, 127.0, 14.0],
-    [44.0, 160.0, 44.0],
-    [214.0, 39.0, 40.0],
-    [148.0, 103.0, 189.0],
-    [140.0, 86.0, 75.0],
-    [227.0, 119.0, 194.0],
-    [188.0, 189.0, 34.0],
-    [23.0, 190.0, 207.0],
-];
+/// The colour of capsule `id` in a suspension: the plots' Tableau 10 without its grey (which
+/// would read as unshaded membrane), cycled.
+fn capsule_colour(id: i64) -> [f64; 3] {
+    const NOT_GREY: [usize; 9] = [0, 1, 2, 3, 4, 5, 6, 8, 9];
+    let (r, g, b) = crate::analysis::plot::series_color(NOT_GREY[id.rem_euclid(9) as usize]);
+    [r as f64, g as f64, b as f64]
+}
 
 /// The viridis colour map at nine evenly spaced knots (perceptually uniform, readable in grey
 /// and by colour-blind readers), interpolated linearly between them.
@@ -196,7 +191,7 @@ pub fn face_colours(
             let colours = surface
                 .triangles
                 .iter()
-                .map(|t| CAPSULE_COLOURS[ids[t[0] as usize].rem_euclid(9) as usize])
+                .map(|t| capsule_colour(ids[t[0] as usize]))
                 .collect();
             Ok((colours, None))
         }
@@ -492,7 +487,6 @@ fn annotate(
                 if z >= frame.lo[2] - 1e-9 && z <= frame.hi[2] + 1e-9 {
                     let y = top + ((frame.hi[2] - z) * scale).round() as i32;
                     let y = y.clamp(top, top + vh - 1);
-                    let y = if k == 0 { y.max(top + vh - 2) } else { y };
                     root.draw(&Rectangle::new(
                         [(x0, y - 2), (x0 + vw - 1, y + 2)],
                         WALL.filled(),

@@ -441,7 +441,7 @@ fn draw_panel<DB: DrawingBackend>(
         area,
         mode,
         &entries,
-        (LEGEND_MARGIN as i32, drawn.below_origin.1),
+        (LEGEND_MARGIN as i32, drawn.below_top),
         legend_width,
         FONTS.legend,
     )

@@ -152,18 +152,25 @@ impl Ticks {
             None if v == 0.0 => "0".to_string(),
             None => {
                 let e = v.abs().log10().floor() as i32;
-                let m = v / 10f64.powi(e);
                 let d = (-((self.step / 10f64.powi(e)).log10() + 1e-9).floor()).max(0.0) as usize;
-                let exp = if e < 0 {
-                    format!("−{}", -e)
-                } else {
-                    e.to_string()
-                };
-                format!("{m:.d$}×10^{{{exp}}}")
+                times_ten_to(v, d)
             }
         };
         text.replace('-', "−")
     }
+}
+
+/// `v` as m×10^e in markup ([`super::text`]), the mantissa with `decimals` decimals and a true
+/// minus in the exponent.
+pub fn times_ten_to(v: f64, decimals: usize) -> String {
+    let e = v.abs().log10().floor() as i32;
+    let m = v / 10f64.powi(e);
+    let exp = if e < 0 {
+        format!("−{}", -e)
+    } else {
+        e.to_string()
+    };
+    format!("{m:.decimals$}×10^{{{exp}}}")
 }
 
 /// Type sizes of a panel, in pixels.
@@ -205,14 +212,19 @@ pub fn legend_shape(entries: &[Entry], width: f64, size: f64) -> (usize, usize, 
     if entries.is_empty() {
         return (0, 0, 0.0);
     }
-    let widest = entries
-        .iter()
-        .map(|e| SAMPLE_WIDTH + SAMPLE_GAP + text::width(&e.label, size))
-        .fold(0.0, f64::max);
-    let cols =
-        (((width + COLUMN_GAP) / (widest + COLUMN_GAP)).floor() as usize).clamp(1, entries.len());
+    let cols = (((width + COLUMN_GAP) / column_width(entries, size)).floor() as usize)
+        .clamp(1, entries.len());
     let rows = entries.len().div_ceil(cols);
     (cols, rows, rows as f64 * row_height(size) + 10.0)
+}
+
+/// Width of a legend column: its widest entry (sample, gap, text) and the gap to the next.
+fn column_width(entries: &[Entry], size: f64) -> f64 {
+    entries
+        .iter()
+        .map(|e| SAMPLE_WIDTH + SAMPLE_GAP + text::width(&e.label, size))
+        .fold(0.0, f64::max)
+        + COLUMN_GAP
 }
 
 fn row_height(size: f64) -> f64 {
@@ -280,11 +292,7 @@ pub fn draw_legend<DB: DrawingBackend>(
         return Ok(());
     }
     // Columns as wide as the widest entry, not stretched over the width.
-    let col_width = entries
-        .iter()
-        .map(|e| SAMPLE_WIDTH + SAMPLE_GAP + text::width(&e.label, size))
-        .fold(0.0, f64::max)
-        + COLUMN_GAP;
+    let col_width = column_width(entries, size);
     let rh = row_height(size);
     for (k, e) in entries.iter().enumerate() {
         let (row, col) = (k / cols, k % cols);
@@ -328,8 +336,8 @@ pub struct Drawn<DB: DrawingBackend> {
     pub plot: DrawingArea<DB, Shift>,
     /// Upper-left corner and size of the data area within the panel.
     pub plot_rect: (i32, i32, i32, i32),
-    /// Where a legend below the axis labels starts.
-    pub below_origin: (i32, i32),
+    /// Where a legend below the axis labels starts (pixels from the panel's top).
+    pub below_top: i32,
 }
 
 /// Draws title, grid, box, ticks and axis labels on `area` and returns the data area.
@@ -432,7 +440,7 @@ pub fn draw_frame<DB: DrawingBackend>(
     Ok(Drawn {
         plot,
         plot_rect: (left, top, pw, ph),
-        below_origin: (left, top + ph + x_ticks_height + x_label_height + 4),
+        below_top: top + ph + x_ticks_height + x_label_height + 4,
     })
 }
 

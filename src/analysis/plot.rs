@@ -242,14 +242,7 @@ pub fn with_error(value: f64, error: f64) -> String {
 
 /// m×10^e in markup ([`super::text`]), two significant digits.
 fn sci(v: f64) -> String {
-    let e = v.abs().log10().floor() as i32;
-    let m = v / 10f64.powi(e);
-    let exp = if e < 0 {
-        format!("−{}", -e)
-    } else {
-        e.to_string()
-    };
-    format!("{m:.1}×10^{{{exp}}}")
+    super::frame::times_ten_to(v, 1)
 }
 
 /// Splits `text` into lines no wider than `width` pixels at `size`, at spaces.
