@@ -326,3 +326,89 @@ pub fn bench_fluid_distributed<S: Storage>(
         planes_per_rank: fl.block()[1].len(),
     })
 }
+/// The text report of `capsflow bench --config`.
+impl std::fmt::Display for CoupledBench {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let r = self;
+        write!(
+            f,
+            "{}: {}x{}x{}, {} capsules ({} nodes), {} ranks x {} threads\n\
+             coupled {:.2} ms/step ({:.1} MLUPS), bare fluid {:.2} ms/step ({:.1} MLUPS): ratio {:.2}\n\
+             per step: membrane forces {:.2} ms, contact {:.2} ms, spread {:.2} ms, fluid {:.2} ms, \
+             interpolate+move {:.2} ms",
+            r.config, r.size[0], r.size[1], r.size[2], r.capsules, r.nodes, r.ranks, r.threads,
+            r.coupled_ms_per_step, r.coupled_mlups, r.fluid_ms_per_step, r.fluid_mlups, r.ratio,
+            r.membrane_forces_ms, r.contact_ms, r.spread_ms, r.fluid_in_coupled_ms, r.interpolate_ms,
+        )?;
+        if let Some(g) = r.ghost_nodes {
+            write!(
+                f,
+                ", exchanges {:.2} ms\nrank 0: {} owned nodes, {:.0} ghost nodes received per step, \
+                 {} capsules migrated in {} steps",
+                r.exchange_ms,
+                r.owned_nodes,
+                g,
+                r.migrated.unwrap_or(0),
+                r.steps + 3
+            )?;
+        }
+        if r.ranks > 1 {
+            for (k, v) in r.per_rank.iter().enumerate() {
+                write!(
+                    f,
+                    "\nrank {k}: membrane {:.2}, contact {:.2}, spread {:.2}, fluid {:.2}, \
+                     interpolate+move {:.2}, exchanges {:.2} ms; {:.0} ghost nodes",
+                    v[0], v[1], v[2], v[3], v[4], v[5], v[6]
+                )?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The text report of `capsflow bench` on several ranks.
+impl std::fmt::Display for DistributedFluidBench {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let r = self;
+        write!(
+            f,
+            "distributed fluid step {}x{}x{} {} on {} ranks x {} threads (blocks {:?} of {} rows x \
+             {} planes): {:.2} ms/step, {:.1} MLUPS; halo exchange {:.3} ms/step ({:.1} % of the \
+             step), {} B sent per rank and step",
+            r.size[0], r.size[1], r.size[2], r.precision, r.ranks, r.threads_per_rank,
+            r.blocks, r.rows_per_rank, r.planes_per_rank, r.ms_per_step, r.mlups, r.halo_ms_per_step,
+            100.0 * r.halo_fraction, r.halo_bytes_per_step
+        )
+    }
+}
+
+/// The text report of `capsflow bench` (the fluid step against the roofline).
+impl std::fmt::Display for FluidBench {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let r = self;
+        write!(
+            f,
+            "fluid step {}x{}x{} {} {} on {} threads: {:.2} ms/step, {:.1} MLUPS\n\
+             bandwidth probe {:.1} GB/s -> roofline {:.1} MLUPS at {} B/cell: {:.0} % of roofline \
+             (bound at 3·19 words with write-allocate: {:.1} MLUPS, in place at 2·19: {:.1})",
+            r.size[0],
+            r.size[1],
+            r.size[2],
+            r.precision,
+            r.streaming,
+            r.threads,
+            r.ms_per_step,
+            r.mlups,
+            r.bandwidth_gbs,
+            r.roofline_mlups,
+            r.bytes_per_cell,
+            100.0 * r.roofline_ratio,
+            r.roofline_write_allocate_mlups,
+            r.roofline_in_place_mlups
+        )?;
+        if let Some([n, l]) = r.ms_aa_steps {
+            write!(f, "\nAA steps: neighbour {n:.2} ms, local {l:.2} ms")?;
+        }
+        Ok(())
+    }
+}

@@ -86,6 +86,9 @@ pub enum Command {
         /// Print the fit as one JSON object.
         #[arg(long)]
         json: bool,
+        /// Fit only t/t* <= T (the fit-window check); writes nothing into DIR.
+        #[arg(long, value_name = "T")]
+        until: Option<f64>,
     },
     /// Run every point of a parameter sweep (a base configuration and lists of values) in its
     /// own folder of OUT, skipping finished points and resuming interrupted ones; then write
@@ -295,8 +298,8 @@ pub fn main() -> Result<()> {
             let outcome = crate::sim::driver::resume(&dir, &opts)?;
             report_stop(&outcome, &dir);
         }
-        Command::Fit { dir, json } => {
-            let fit = crate::sim::capsule_run::fit_run(&dir, json)?;
+        Command::Fit { dir, json, until } => {
+            let fit = crate::analysis::summary::fit_run_until(&dir, until, json)?;
             if json {
                 println!("{}", serde_json::to_string(&fit)?);
             }
@@ -394,35 +397,7 @@ pub fn main() -> Result<()> {
             if !crate::parallel::is_root() {
                 return Ok(());
             }
-            if json {
-                println!("{}", serde_json::to_string(&r)?);
-            } else {
-                println!(
-                    "{}: {}x{}x{}, {} capsules ({} nodes), {} ranks x {} threads\n\
-                     coupled {:.2} ms/step ({:.1} MLUPS), bare fluid {:.2} ms/step ({:.1} MLUPS): ratio {:.2}\n\
-                     per step: membrane forces {:.2} ms, contact {:.2} ms, spread {:.2} ms, fluid {:.2} ms, \
-                     interpolate+move {:.2} ms{}",
-                    r.config, r.size[0], r.size[1], r.size[2], r.capsules, r.nodes, r.ranks, r.threads,
-                    r.coupled_ms_per_step, r.coupled_mlups, r.fluid_ms_per_step, r.fluid_mlups, r.ratio,
-                    r.membrane_forces_ms, r.contact_ms, r.spread_ms, r.fluid_in_coupled_ms, r.interpolate_ms,
-                    match r.ghost_nodes {
-                        Some(g) => format!(
-                            ", exchanges {:.2} ms\nrank 0: {} owned nodes, {:.0} ghost nodes received per step, {} capsules migrated in {} steps",
-                            r.exchange_ms, r.owned_nodes, g, r.migrated.unwrap_or(0), r.steps + 3
-                        ),
-                        None => String::new(),
-                    }
-                );
-                if r.ranks > 1 {
-                    for (k, v) in r.per_rank.iter().enumerate() {
-                        println!(
-                            "rank {k}: membrane {:.2}, contact {:.2}, spread {:.2}, fluid {:.2}, interpolate+move {:.2}, \
-                             exchanges {:.2} ms; {:.0} ghost nodes",
-                            v[0], v[1], v[2], v[3], v[4], v[5], v[6]
-                        );
-                    }
-                }
-            }
+            print_report(&r, json)?;
         }
         Command::Bench {
             membrane: Some(n),
@@ -433,11 +408,7 @@ pub fn main() -> Result<()> {
         } => {
             init_threads(threads)?;
             let r = crate::membrane::bench::bench_membrane(n, 11, steps)?;
-            if json {
-                println!("{}", serde_json::to_string(&r)?);
-            } else {
-                println!("{r}");
-            }
+            print_report(&r, json)?;
         }
         Command::Bench {
             size,
@@ -463,18 +434,7 @@ pub fn main() -> Result<()> {
                 if !crate::parallel::is_root() {
                     return Ok(());
                 }
-                if json {
-                    println!("{}", serde_json::to_string(&r)?);
-                } else {
-                    println!(
-                        "distributed fluid step {}x{}x{} {} on {} ranks x {} threads (blocks {:?} of {} rows x {} planes): \
-                         {:.2} ms/step, {:.1} MLUPS; halo exchange {:.3} ms/step ({:.1} % of the step), \
-                         {} B sent per rank and step",
-                        r.size[0], r.size[1], r.size[2], r.precision, r.ranks, r.threads_per_rank,
-                        r.blocks, r.rows_per_rank, r.planes_per_rank, r.ms_per_step, r.mlups, r.halo_ms_per_step,
-                        100.0 * r.halo_fraction, r.halo_bytes_per_step
-                    );
-                }
+                print_report(&r, json)?;
                 return Ok(());
             }
             let bw = crate::bench::bandwidth_probe(5);
@@ -483,33 +443,18 @@ pub fn main() -> Result<()> {
                 Precision::F64 => crate::bench::bench_fluid::<f64>(size, steps, bw, s),
                 Precision::F32 => crate::bench::bench_fluid::<f32>(size, steps, bw, s),
             };
-            if json {
-                println!("{}", serde_json::to_string(&r)?);
-            } else {
-                println!(
-                    "fluid step {}x{}x{} {} {} on {} threads: {:.2} ms/step, {:.1} MLUPS\n\
-                     bandwidth probe {:.1} GB/s -> roofline {:.1} MLUPS at {} B/cell: {:.0} % of roofline \
-                     (bound at 3·19 words with write-allocate: {:.1} MLUPS, in place at 2·19: {:.1})",
-                    r.size[0],
-                    r.size[1],
-                    r.size[2],
-                    r.precision,
-                    r.streaming,
-                    r.threads,
-                    r.ms_per_step,
-                    r.mlups,
-                    r.bandwidth_gbs,
-                    r.roofline_mlups,
-                    r.bytes_per_cell,
-                    100.0 * r.roofline_ratio,
-                    r.roofline_write_allocate_mlups,
-                    r.roofline_in_place_mlups
-                );
-                if let Some([n, l]) = r.ms_aa_steps {
-                    println!("AA steps: neighbour {n:.2} ms, local {l:.2} ms");
-                }
-            }
+            print_report(&r, json)?;
         }
+    }
+    Ok(())
+}
+
+/// Prints a benchmark report: one JSON line, or its text ([`std::fmt::Display`]).
+fn print_report<R: serde::Serialize + std::fmt::Display>(r: &R, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(r)?);
+    } else {
+        println!("{r}");
     }
     Ok(())
 }

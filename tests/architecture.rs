@@ -13,7 +13,9 @@ const LAYERS: &[&[&str]] = &[
     &["lattice"],
     &["fluid", "contact"],
     &["ibm", "membrane"],
-    // decomposition and transport
+    // the fluid solver as the run and the immersed boundary see it
+    &["solver"],
+    // transport and the distributed fluid
     &["parallel"],
     // formats, placement, build information
     &["io", "placement", "provenance"],
@@ -29,13 +31,9 @@ const LAYERS: &[&[&str]] = &[
     &["cli"],
 ];
 
-/// Upward uses that remain, (from, to, why). Issue 19: `parallel` implements `sim`'s
-/// `FluidSolver` and edits `sim::coupled::Coupled`, while `sim` drives `parallel`.
-const KNOWN_UPWARD: &[(&str, &str, &str)] = &[(
-    "parallel",
-    "sim",
-    "the FluidSolver trait and the coupled step's state live in sim",
-)];
+/// Upward uses that remain, (from, to, why). None: the list stays for the next one found, which
+/// must come with its reason.
+const KNOWN_UPWARD: &[(&str, &str, &str)] = &[];
 
 fn sources(dir: &Path, out: &mut Vec<PathBuf>) {
     for e in std::fs::read_dir(dir).unwrap() {

@@ -9,7 +9,7 @@ use capsflow::membrane::{Capsules, MembraneParams, Mesh};
 use capsflow::sim::coupled::Coupled;
 use capsflow::sim::new_fluid;
 use capsflow::sim::stability::{
-    self, check_capsules, check_fluid, scan_fluid, Instability, Kind, Limits, Location, When,
+    check_capsules, check_fluid, scan_fluid, Instability, Kind, Limits, Location, When,
 };
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -174,7 +174,7 @@ fn node_pushed_through_the_wall_leaves_the_fluid() {
     sys.node_force = vec![[0.0, 0.0, -5e-3]];
     let mut failure = None;
     for step in 1..=2000 {
-        if let Err(e) = stability::coupled_step(&mut sys, When::step(step)) {
+        if let Err(e) = sys.checked_step(When::step(step)) {
             failure = Some(e);
             break;
         }
@@ -212,7 +212,7 @@ fn non_finite_node_is_reported_before_the_step() {
     );
     let r = sys.capsules.node_range(0);
     sys.capsules.positions_mut()[r.start + 17][1] = f64::NAN;
-    let e = stability::coupled_step(&mut sys, When::step(5)).unwrap_err();
+    let e = sys.checked_step(When::step(5)).unwrap_err();
     assert_eq!(e.kind, Kind::NonFinite);
     assert_message(&e, &["membrane node coordinate", "capsule 0, node 17"]);
 }

@@ -10,6 +10,7 @@ pub mod plot;
 pub mod series;
 pub mod small_deformation;
 pub mod stats;
+pub mod summary;
 pub mod text;
 
 pub use fit::{
@@ -18,6 +19,7 @@ pub use fit::{
 pub use plot::{
     plot_deformation, plot_deformation_with, DeformationSeries, PlotError, PlotFiles, PlotOptions,
 };
+pub use series::{read_capsules_csv, CapsuleSeries};
 pub use stats::{
     capsule_average, steady_average, steady_value, Average, StatsError, STEADY_BLOCKS,
     STEADY_FRACTION,

@@ -15,6 +15,19 @@ pub struct CapsuleSeries {
     pub header: Vec<String>,
 }
 
+impl CapsuleSeries {
+    /// Keeps only the samples at times ≤ `until` (t/t*), for every capsule.
+    pub fn truncate_at(&mut self, until: f64) {
+        for (t, cols) in self.times.iter_mut().zip(&mut self.columns) {
+            let n = t.partition_point(|&v| v <= until);
+            t.truncate(n);
+            for c in cols.iter_mut() {
+                c.truncate(n);
+            }
+        }
+    }
+}
+
 /// Reads `capsules.csv` into per-capsule series.
 pub fn read_capsules_csv(path: &Path) -> Result<CapsuleSeries> {
     let table = Table::read(path)?;

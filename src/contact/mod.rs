@@ -14,6 +14,8 @@
 // Loops over the three axes read best with an index.
 #![allow(clippy::needless_range_loop)]
 
+pub mod overlap;
+
 use rayon::prelude::*;
 
 /// Contact law parameters.

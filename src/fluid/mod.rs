@@ -30,6 +30,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod aa;
+pub mod decomposition;
 pub mod force;
 pub mod stats;
 pub mod storage;

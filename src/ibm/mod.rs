@@ -210,14 +210,32 @@ pub fn spread_with(
     forces: &[[f64; 3]],
     field: &mut ForceField,
 ) {
-    let window = RowWindow {
-        rows: 0..grid.size[1],
-        offset: 0,
-        field_ny: grid.size[1],
-        planes: 0..grid.size[2],
-        plane_offset: 0,
-    };
-    spread_window(buf, grid, k, positions, forces, field, &window)
+    spread_window(
+        buf,
+        grid,
+        k,
+        positions,
+        forces,
+        field,
+        &RowWindow::whole(grid),
+    )
+}
+
+/// The spread of a step: clears the field (to its uniform part, only where it was written),
+/// spreads the nodal forces onto the rows of `window` ([`spread_window`]) and settles the
+/// field for the fluid step ([`ForceField::settle`]).
+pub fn spread_afresh(
+    buf: &mut SpreadBuffers,
+    grid: &Grid,
+    k: KernelKind,
+    positions: &[[f64; 3]],
+    forces: &[[f64; 3]],
+    field: &mut ForceField,
+    window: &RowWindow,
+) {
+    field.clear_lazily();
+    spread_window(buf, grid, k, positions, forces, field, window);
+    field.settle();
 }
 
 /// The lattice rows y ∈ `rows` of planes z ∈ `planes` that a force field holds, row y of
@@ -231,6 +249,19 @@ pub struct RowWindow {
     pub field_ny: usize,
     pub planes: std::ops::Range<usize>,
     pub plane_offset: usize,
+}
+
+impl RowWindow {
+    /// The whole lattice of `grid`, without halo.
+    pub fn whole(grid: &Grid) -> Self {
+        RowWindow {
+            rows: 0..grid.size[1],
+            offset: 0,
+            field_ny: grid.size[1],
+            planes: 0..grid.size[2],
+            plane_offset: 0,
+        }
+    }
 }
 
 /// [`spread_with`] onto the rows of `window` only (contributions to other rows are skipped).
@@ -366,20 +397,11 @@ fn spread_k<K: Delta<W>, const W: usize>(
                     prefetch_cells(forces, m as usize);
                 }
                 if let Some(&m) = nodes.get(j + LOOKAHEAD) {
-                    let [x, y, z] = first_cells::<K, W>(&periods, &positions[m as usize]);
-                    for c in 0..W {
-                        let zz = z + c;
-                        if zz < z0 || zz >= z1 {
-                            continue;
-                        }
-                        for b in 0..W {
-                            let yy = y + b;
-                            if yy < y0 || yy >= y1 {
-                                continue;
-                            }
+                    stencil_rows::<K, W>(&periods, &positions[m as usize], |yy, zz, x| {
+                        if (z0..z1).contains(&zz) && (y0..y1).contains(&yy) {
                             slab.prefetch(local(yy, zz), x);
                         }
-                    }
+                    });
                 }
                 let (p, f) = (&positions[n as usize], forces[n as usize]);
                 let s = stencil::<K, W>(&periods, p);
@@ -486,6 +508,23 @@ pub fn interpolate_rows(
 /// turn made both passes latency-bound (twice as slow on the 400-capsule suspension).
 const LOOKAHEAD: usize = 12;
 
+/// Calls `row(y, z, x)` for the W² lattice rows of the stencil of a node at `p` (z outer, y
+/// inner, not wrapped: y and z may pass the lattice's last row and plane by up to W − 1) with
+/// the stencil's first x cell: what a look-ahead asks the memory for.
+#[inline(always)]
+fn stencil_rows<K: Delta<W>, const W: usize>(
+    periods: &[Period; 3],
+    p: &[f64; 3],
+    mut row: impl FnMut(usize, usize, usize),
+) {
+    let [x, y, z] = first_cells::<K, W>(periods, p);
+    for c in 0..W {
+        for b in 0..W {
+            row(y + b, z + c, x);
+        }
+    }
+}
+
 /// [`interpolate_rows`] for one kernel: u = Σ_c Σ_b Σ_a (φ_a (φ_b φ_c)) u(a, b, c), summed
 /// in that order.
 fn interpolate_k<K: Delta<W>, const W: usize>(
@@ -502,16 +541,13 @@ fn interpolate_k<K: Delta<W>, const W: usize>(
         .for_each(|(out, positions)| {
             for (j, (u, p)) in out.iter_mut().zip(positions).enumerate() {
                 if let Some(q) = positions.get(j + LOOKAHEAD) {
-                    let [x, y, z] = first_cells::<K, W>(&periods, q);
                     // Only a hint: a wrong cell near a periodic edge costs nothing.
                     let nz = grid.size[2];
-                    for c in 0..W {
-                        let zz = if z + c < nz { z + c } else { z + c - nz };
-                        for b in 0..W {
-                            let yy = if y + b < ny { y + b } else { y + b - ny };
-                            velocity.prefetch(yy + ny * zz, x);
-                        }
-                    }
+                    stencil_rows::<K, W>(&periods, q, |yy, zz, x| {
+                        let yy = if yy < ny { yy } else { yy - ny };
+                        let zz = if zz < nz { zz } else { zz - nz };
+                        velocity.prefetch(yy + ny * zz, x);
+                    });
                 }
                 assert!(
                     grid.outside(K::KIND, p[2]).is_none(),

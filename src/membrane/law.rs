@@ -57,6 +57,29 @@ pub trait ElasticLaw: Send + Sync {
     fn name(&self) -> &'static str;
 }
 
+/// A law written once, generically over one face (`f64`) or `LANES` faces ([`Lanes`]): it is
+/// an [`ElasticLaw`] whose two paths are that one formula, so they agree bitwise per lane.
+pub trait GenericLaw: Send + Sync {
+    /// Short name for logs and outputs ([`ElasticLaw::name`]).
+    const NAME: &'static str;
+    /// Energy density w(C) per reference area and S = 2 ∂w/∂C.
+    fn eval<T: Real>(&self, c: Sym2<T>) -> LawResponse<T>;
+}
+
+impl<L: GenericLaw> ElasticLaw for L {
+    #[inline(always)]
+    fn response(&self, c: Sym2) -> LawResponse {
+        self.eval(c)
+    }
+    #[inline(always)]
+    fn response_lanes(&self, c: Sym2<Lanes>) -> LawResponse<Lanes> {
+        self.eval(c)
+    }
+    fn name(&self) -> &'static str {
+        L::NAME
+    }
+}
+
 /// Strain invariants (I1, I2) = (tr C − 2, det C − 1).
 #[inline(always)]
 pub fn invariants<T: Real>(c: Sym2<T>) -> (T, T) {

@@ -18,11 +18,13 @@
 pub mod bench;
 pub mod bending;
 pub mod capsules;
+pub mod force_pass;
 pub mod law;
 pub mod maxwell_viscosity;
 pub mod mesh;
 pub mod mesh_io;
 pub mod neo_hookean;
+pub mod params;
 pub mod reference;
 pub mod self_mobility;
 pub mod shape;
@@ -30,14 +32,15 @@ pub mod skalak;
 pub mod tensor;
 pub mod volume;
 
-pub use capsules::{
-    capsule_energy, capsule_face_fields, capsule_forces, CapsulePart, CapsuleStats, Capsules,
-    FaceField, LawKind, MembraneError, MembraneParams, Model, Template,
+pub use capsules::{CapsulePart, Capsules, Template};
+pub use force_pass::{
+    capsule_energy, capsule_face_fields, capsule_forces, CapsuleStats, FaceField,
 };
 pub use law::{pk1_to_nodal_forces, ElasticLaw, Law, LawResponse};
 pub use maxwell_viscosity::{MaxwellState, Viscosity};
 pub use mesh::{Mesh, MeshError};
 pub use neo_hookean::NeoHookean;
+pub use params::{LawKind, MembraneError, MembraneParams, Model};
 pub use reference::{FaceRef, Reference};
 pub use skalak::Skalak;
 pub use tensor::{Mat32, Sym2};

@@ -7,8 +7,8 @@
 //! so ∂w/∂I1 = k_S/6, ∂w/∂I2 = −k_S/(6 (I2 + 1)²). With G_s = k_S/3 the principal tensions are
 //! T1 = G_s/(λ1λ2) (λ1² − 1/(λ1λ2)²).
 
-use super::law::{invariants, pk2_from_invariant_derivatives, ElasticLaw, LawResponse};
-use super::tensor::{Lanes, Real, Sym2};
+use super::law::{invariants, pk2_from_invariant_derivatives, GenericLaw, LawResponse};
+use super::tensor::{Real, Sym2};
 use serde::{Deserialize, Serialize};
 
 /// Neo-Hookean law with shear modulus `k_s`.
@@ -18,10 +18,10 @@ pub struct NeoHookean {
     pub k_s: f64,
 }
 
-impl NeoHookean {
-    /// w and S for one face (`f64`) or `LANES` faces ([`Lanes`]).
+impl GenericLaw for NeoHookean {
+    const NAME: &'static str = "neo_hookean";
     #[inline(always)]
-    pub fn eval<T: Real>(&self, c: Sym2<T>) -> LawResponse<T> {
+    fn eval<T: Real>(&self, c: Sym2<T>) -> LawResponse<T> {
         let (i1, i2) = invariants(c);
         let one = T::splat(1.0);
         let j2 = i2 + one;
@@ -32,19 +32,5 @@ impl NeoHookean {
             w,
             s: pk2_from_invariant_derivatives(c, k6, w2),
         }
-    }
-}
-
-impl ElasticLaw for NeoHookean {
-    #[inline(always)]
-    fn response(&self, c: Sym2) -> LawResponse {
-        self.eval(c)
-    }
-    #[inline(always)]
-    fn response_lanes(&self, c: Sym2<Lanes>) -> LawResponse<Lanes> {
-        self.eval(c)
-    }
-    fn name(&self) -> &'static str {
-        "neo_hookean"
     }
 }

@@ -10,8 +10,8 @@
 //! k_S = 3 G_s and C = k_α/k_S. The principal Cauchy tensions are
 //! T1 = (k_S/3)(λ1/λ2)[λ1² − 1 + C λ2²(λ1²λ2² − 1)] (and 1 ↔ 2).
 
-use super::law::{invariants, pk2_from_invariant_derivatives, ElasticLaw, LawResponse};
-use super::tensor::{Lanes, Real, Sym2};
+use super::law::{invariants, pk2_from_invariant_derivatives, GenericLaw, LawResponse};
+use super::tensor::{Real, Sym2};
 use serde::{Deserialize, Serialize};
 
 /// Skalak law with shear modulus `k_s` and area modulus `k_alpha` (lattice units, force/length).
@@ -23,10 +23,10 @@ pub struct Skalak {
     pub k_alpha: f64,
 }
 
-impl Skalak {
-    /// w and S for one face (`f64`) or `LANES` faces ([`Lanes`]).
+impl GenericLaw for Skalak {
+    const NAME: &'static str = "skalak";
     #[inline(always)]
-    pub fn eval<T: Real>(&self, c: Sym2<T>) -> LawResponse<T> {
+    fn eval<T: Real>(&self, c: Sym2<T>) -> LawResponse<T> {
         let (i1, i2) = invariants(c);
         let (ks, ka) = (T::splat(self.k_s), T::splat(self.k_alpha));
         let (two, six, twelve) = (T::splat(2.0), T::splat(6.0), T::splat(12.0));
@@ -37,19 +37,5 @@ impl Skalak {
             w,
             s: pk2_from_invariant_derivatives(c, w1, w2),
         }
-    }
-}
-
-impl ElasticLaw for Skalak {
-    #[inline(always)]
-    fn response(&self, c: Sym2) -> LawResponse {
-        self.eval(c)
-    }
-    #[inline(always)]
-    fn response_lanes(&self, c: Sym2<Lanes>) -> LawResponse<Lanes> {
-        self.eval(c)
-    }
-    fn name(&self) -> &'static str {
-        "skalak"
     }
 }

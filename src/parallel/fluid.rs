@@ -33,7 +33,7 @@ use crate::fluid::{
 use crate::ibm::KernelKind;
 use crate::ibm::{self, Grid};
 use crate::lattice::{self, C, Q};
-use crate::sim::FluidSolver;
+use crate::solver::FluidSolver;
 use std::ops::Range;
 use std::sync::Arc;
 
@@ -483,8 +483,7 @@ impl<S: Storage> FluidSolver for DistributedFluid<S> {
             planes,
             plane_offset: self.halo.z[0],
         };
-        self.local.force.clear_lazily();
-        ibm::spread_window(
+        ibm::spread_afresh(
             buf,
             grid,
             k,
@@ -493,7 +492,6 @@ impl<S: Storage> FluidSolver for DistributedFluid<S> {
             &mut self.local.force,
             &window,
         );
-        self.local.force.settle();
     }
     /// Every node is interpolated by the rank holding the row where its stencil starts
     /// ([`FluidSolver::interpolate_own`]); the velocities are then gathered, so every rank has

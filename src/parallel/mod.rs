@@ -9,22 +9,23 @@
 //! checkpoints; every rank writes its own piece of each VTK snapshot (rank 0 the masters).
 //!
 //! Capsules are owned by the rank holding their centroid, with ghost nodes near each slab and
-//! migration ([`capsules`]).
+//! migration: that is the distributed body of the coupled step,
+//! [`crate::sim::coupled::distributed`], which uses this module's transport and blocks.
 
-pub mod capsules;
 pub mod comm;
-pub mod decomposition;
 pub mod fluid;
 #[cfg(feature = "mpi")]
 pub mod mpi_comm;
 
+/// The split of the lattice into blocks lives with the fluid (the solver trait reports it).
+pub use crate::fluid::decomposition;
 pub use comm::{agree_signal, is_root, set_world, world, Comm, ThreadComm};
 pub use decomposition::{Blocks, Slabs};
 pub use fluid::DistributedFluid;
 
 use crate::fluid::storage::Precision;
 use crate::fluid::ZBoundary;
-use crate::sim::FluidSolver;
+use crate::solver::FluidSolver;
 use std::sync::Arc;
 
 /// This rank's block of the lattice, in the requested precision, split into `blocks`

@@ -2,9 +2,6 @@
 //! `capsules.csv`, membrane and fluid VTK series, `summary.json`, and at the end the transient
 //! fit (`fit.csv`, the D(t) plot), docs/design.md §5 and §7.
 
-use crate::analysis::{
-    self, capsule_average, steady_average, steady_value, Average, STEADY_BLOCKS, STEADY_FRACTION,
-};
 use crate::config::{BoundaryZ, Law, Loaded, MeshSpec};
 use crate::io::checkpoint::Checkpoint;
 use crate::io::csv::CsvWriter;
@@ -19,7 +16,6 @@ use crate::sim::suspension::{self, SUSPENSION_COLUMNS};
 use crate::sim::{config_text, fluid_checkpoint, write_resolved, FluidOutput};
 use crate::units::Derived;
 use anyhow::{bail, Context, Result};
-use serde_json::json;
 use std::path::Path;
 
 /// Columns of `capsules.csv`.
@@ -439,10 +435,7 @@ impl driver::Stepper for CapsuleRun<'_> {
         Ok(())
     }
     fn step(&mut self, step: u64) -> Result<()> {
-        Ok(stability::coupled_step(
-            &mut self.sys,
-            When::of(self.d, step),
-        )?)
+        Ok(self.sys.checked_step(When::of(self.d, step))?)
     }
     fn output(&mut self, step: u64) -> Result<String> {
         // Outputs and checks read every capsule (gathered on every rank of a distributed run).
@@ -559,203 +552,5 @@ fn warn_maxwell(d: &Derived) {
 }
 
 pub use crate::analysis::series::{read_capsules_csv, CapsuleSeries};
-
-/// Writes `summary.json`: inputs and the steady values (mean over the last fifth) of D, θ and
-/// the radii, averaged over capsules with err = std/√N; for one capsule err is the error of
-/// its time mean from block averages (null with too few samples); `steady_err` says which.
-fn write_summary(l: &Loaded, d: &Derived, dir: &Path, n: usize, v0: f64, wall: f64) -> Result<()> {
-    let c = &l.config;
-    let cap = c.capsule.as_ref().context("no [capsule]")?;
-    let series = read_capsules_csv(&dir.join("capsules.csv"))?;
-    let [nx, ny, nz] = c.domain.size;
-    let mut out = json!({
-        "inputs": {
-            "Ca": cap.capillary, "Bq": cap.boussinesq, "phi": n as f64 * 4.0 / 3.0 * std::f64::consts::PI * cap.radius.powi(3) / (nx * ny * nz) as f64,
-            "phi_mesh": n as f64 * v0 / (nx * ny * nz) as f64,
-            "Re": d.reynolds, "N": n, "size": c.domain.size, "R": cap.radius, "tau": c.domain.tau,
-            "law": cap.law, "area_ratio": cap.area_ratio, "maxwell_modulus": d.capsule.as_ref().map(|cd| cd.maxwell_modulus),
-            "volume_modulus": cap.volume_modulus, "kernel": c.ibm.kernel,
-        },
-        "steps": d.steps,
-        "t_star_steps": d.capsule.as_ref().map(|cd| cd.t_star),
-        "wall_clock_s": wall,
-        "provenance": crate::provenance::current(),
-    });
-    let mut window = 0;
-    for (key, col) in [
-        ("D", "D"),
-        ("theta", "theta"),
-        ("r1", "r1"),
-        ("r2", "r2"),
-        ("r3", "r3"),
-    ] {
-        let k = series
-            .header
-            .iter()
-            .position(|h| h == col)
-            .context("missing column")?;
-        out[key] = if series.times.len() == 1 {
-            // one capsule: the error of the time mean, from block averages over the window
-            let a = steady_average(&series.times[0], &series.columns[0][k], STEADY_FRACTION)?;
-            window = a.n;
-            if a.n < STEADY_BLOCKS {
-                json!({"mean": a.mean, "err": null})
-            } else {
-                serde_json::to_value(a)?
-            }
-        } else {
-            let steady: Result<Vec<f64>, _> = (0..series.times.len())
-                .map(|cidx| steady_value(&series.times[cidx], &series.columns[cidx][k]))
-                .collect();
-            let avg: Average = capsule_average(&steady?)?;
-            serde_json::to_value(avg)?
-        };
-    }
-    out["steady_err"] = json!(if series.times.len() > 1 {
-        "std/√N over the capsules of their steady values".to_string()
-    } else if window >= STEADY_BLOCKS {
-        format!("one capsule: std/√{STEADY_BLOCKS} of block means over the last fifth")
-    } else {
-        "one capsule with too few samples in the last fifth for an error (null)".to_string()
-    });
-    let stress = suspension::steady_summary(dir, cap.capillary)?;
-    if let (Some(o), Some(st)) = (out.as_object_mut(), stress.as_object()) {
-        o.extend(st.clone());
-    }
-    std::fs::write(
-        dir.join("summary.json"),
-        serde_json::to_string_pretty(&out)?,
-    )?;
-    Ok(())
-}
-
-/// `capsflow fit DIR`: the damped-oscillator fit of D(t/t*) per capsule and of the capsule
-/// average, written to `fit.csv`, merged into `summary.json`, plotted as `fit.png`/`fit.svg`.
-/// Returns the JSON object of the fit.
-///
-/// `converged` in all three means a fit to trust: Levenberg–Marquardt met its tolerance and
-/// [`analysis::doubts`] found nothing (sane errors, t_L within the run, a spherical start);
-/// otherwise `fit_doubts` lists why. A fit that cannot be made at all (a run too short for
-/// three parameters) is not an error of the run: `summary.json` then has `converged: false`,
-/// the fitted values null and the reason in `fit_error`, and `fit.png` shows the data alone.
-pub fn fit_run(dir: &Path, quiet: bool) -> Result<serde_json::Value> {
-    let series = read_capsules_csv(&dir.join("capsules.csv"))?;
-    let k = series
-        .header
-        .iter()
-        .position(|h| h == "D")
-        .context("capsules.csv has no D column")?;
-    let mut csv = CsvWriter::create(
-        &dir.join("fit.csv"),
-        &[
-            "capsule",
-            "D_bar",
-            "D_bar_err",
-            "t_L",
-            "t_L_err",
-            "omega",
-            "omega_err",
-            "residual_rms",
-            "converged",
-        ],
-    )?;
-    // one fit: its values (NaN where none could be made), whether to trust it, and why not
-    let assess = |times: &[f64], values: &[f64]| match analysis::fit_transient(times, values) {
-        Ok(f) => {
-            let why = analysis::doubts(&f, times, values);
-            (Some(f), why.is_empty(), why, None)
-        }
-        Err(e) => (None, false, Vec::new(), Some(e.to_string())),
-    };
-    let row = |c: f64, f: &Option<analysis::TransientFit>, ok: bool| -> [f64; 9] {
-        let v = |g: fn(&analysis::TransientFit) -> f64| f.as_ref().map_or(f64::NAN, g);
-        [
-            c,
-            v(|f| f.d_bar),
-            v(|f| f.d_bar_err),
-            v(|f| f.t_l),
-            v(|f| f.t_l_err),
-            v(|f| f.omega),
-            v(|f| f.omega_err),
-            v(|f| f.residual_rms),
-            ok as u8 as f64,
-        ]
-    };
-    let mut per = Vec::new();
-    for c in 0..series.times.len() {
-        let (f, ok, _, _) = assess(&series.times[c], &series.columns[c][k]);
-        csv.row(&row(c as f64, &f, ok))?;
-        per.push((f, ok));
-    }
-    // The capsule-averaged D(t) (all capsules share the output times).
-    let times = series.times[0].clone();
-    let mean: Vec<f64> = (0..times.len())
-        .map(|i| {
-            series.columns.iter().map(|cols| cols[k][i]).sum::<f64>() / series.columns.len() as f64
-        })
-        .collect();
-    let (avg, avg_ok, avg_doubts, avg_error) = assess(&times, &mean);
-    csv.row(&row(-1.0, &avg, avg_ok))?;
-    let fitted: Vec<&analysis::TransientFit> = per.iter().filter_map(|(f, _)| f.as_ref()).collect();
-    let pick = |g: fn(&analysis::TransientFit) -> f64| -> serde_json::Value {
-        if fitted.is_empty() {
-            return serde_json::Value::Null;
-        }
-        capsule_average(&fitted.iter().map(|f| g(f)).collect::<Vec<_>>())
-            .ok()
-            .and_then(|a| serde_json::to_value(a).ok())
-            .unwrap_or(serde_json::Value::Null)
-    };
-    let num = |g: fn(&analysis::TransientFit) -> f64| avg.as_ref().map(g);
-    let fit = json!({
-        "D_bar": num(|f| f.d_bar), "D_bar_err": num(|f| f.d_bar_err),
-        "t_L": num(|f| f.t_l), "t_L_err": num(|f| f.t_l_err),
-        "omega": num(|f| f.omega), "omega_err": num(|f| f.omega_err),
-        "residual_rms": num(|f| f.residual_rms), "converged": avg_ok,
-        "fit_doubts": avg_doubts, "fit_error": avg_error,
-        "per_capsule": {
-            "D_bar": pick(|f| f.d_bar), "t_L": pick(|f| f.t_l), "omega": pick(|f| f.omega),
-            "N": per.len(), "converged": per.iter().filter(|(_, ok)| *ok).count(),
-        },
-    });
-    let summary_path = dir.join("summary.json");
-    let mut summary: serde_json::Value = match std::fs::read_to_string(&summary_path) {
-        Ok(t) => serde_json::from_str(&t)
-            .with_context(|| format!("parsing {}", summary_path.display()))?,
-        Err(_) => json!({}),
-    };
-    if let (Some(s), Some(f)) = (summary.as_object_mut(), fit.as_object()) {
-        for (k, v) in f {
-            s.insert(k.clone(), v.clone());
-        }
-    }
-    std::fs::write(&summary_path, serde_json::to_string_pretty(&summary)?)?;
-    let plot = vec![analysis::DeformationSeries {
-        label: if series.times.len() == 1 {
-            "D".into()
-        } else {
-            format!("⟨D⟩ over {} capsules", series.times.len())
-        },
-        times,
-        values: mean,
-        note: match (&avg, &avg_error) {
-            (_, Some(e)) => Some(e.clone()),
-            (Some(_), None) if !avg_ok => Some(avg_doubts.join("; ")),
-            _ => None,
-        },
-        fit: avg,
-    }];
-    analysis::plot_deformation(&plot, &dir.join("fit")).context("plotting D(t)")?;
-    if !quiet {
-        match (&avg, &avg_error) {
-            (Some(a), _) => eprintln!(
-                "fit: D_bar = {:.5} ± {:.1e}, t_L = {:.4} ± {:.1e}, omega = {:.4} ± {:.1e} (residual {:.1e}){}",
-                a.d_bar, a.d_bar_err, a.t_l, a.t_l_err, a.omega, a.omega_err, a.residual_rms,
-                if avg_ok { String::new() } else { format!("; not converged: {}", avg_doubts.join("; ")) }
-            ),
-            (None, Some(e)) => eprintln!("fit: not done: {e}"),
-            (None, None) => {}
-        }
-    }
-    Ok(fit)
-}
+pub use crate::analysis::summary::fit_run;
+use crate::analysis::summary::write_summary;

@@ -13,18 +13,15 @@
 //! from different data (membrane forces vs the walls' momentum exchange). Columns are made
 //! dimensionless by μγ̇.
 
-use crate::analysis::{steady_average, Average, STEADY_FRACTION};
+pub use crate::analysis::summary::steady_summary;
 use crate::config::{BoundaryZ, Loaded, Packing};
 use crate::contact::min_distance;
-use crate::io::csv::Table;
 use crate::membrane::shape::Shape;
 use crate::membrane::Mesh;
 use crate::placement::{self, PlacementError, Region};
 use crate::sim::coupled::{Coupled, Stresslets};
 use crate::units::Derived;
 use anyhow::{bail, Context, Result};
-use serde_json::json;
-use std::path::Path;
 
 /// Columns of `suspension.csv`. Stresses are over μγ̇. `sxz_particle` is the paper's particle
 /// stress Σ^p = Σ^e + Σ^v (elastic plus viscous, its §4.2); the contact stresslet Σ^c is
@@ -211,46 +208,4 @@ pub fn row(
         max_volume_error,
         1.0 + with_contact,
     ]
-}
-
-/// Steady values of `suspension.csv` (mean over the last fifth, error from block averages)
-/// for `summary.json`: the paper's μ_r = 1 + Σ^p_xz/(μγ̇) with Σ^p = Σ^e + Σ^v, the same with
-/// the contact stresslet (`mu_r_contact`) and from the walls, Ca_eff = Ca·μ_r, the viscous
-/// share Σ^v_xz/Σ^p_xz, and the stress parts. A run written before `mu_r_contact` existed
-/// reports it as null.
-pub fn steady_summary(dir: &Path, capillary: f64) -> Result<serde_json::Value> {
-    let path = dir.join("suspension.csv");
-    let table = Table::read(&path)?;
-    let col = |name: &str| -> Result<Vec<f64>> {
-        table
-            .column(name)
-            .with_context(|| format!("{}: no column {name}", path.display()))
-    };
-    let times = col("time")?;
-    let steady = |name: &str| -> Result<Average> {
-        steady_average(&times, &col(name)?, STEADY_FRACTION)
-            .with_context(|| format!("steady value of {name} in {}", path.display()))
-    };
-    let mu_r = steady("mu_r_stresslet")?;
-    let mu_r_wall = steady("mu_r_wall")?;
-    let mu_r_contact = table
-        .column("mu_r_contact")
-        .and_then(|c| steady_average(&times, &c, STEADY_FRACTION).ok());
-    let (se, sv, sc, sp) = (
-        steady("sxz_elastic")?,
-        steady("sxz_viscous")?,
-        steady("sxz_contact")?,
-        steady("sxz_particle")?,
-    );
-    Ok(json!({
-        "mu_r": mu_r.mean, "mu_r_err": mu_r.err,
-        "mu_r_wall": mu_r_wall.mean, "mu_r_wall_err": mu_r_wall.err,
-        "mu_r_contact": mu_r_contact.map(|a| a.mean), "mu_r_contact_err": mu_r_contact.map(|a| a.err),
-        "Ca_eff": capillary * mu_r.mean,
-        "sigma_v_over_sigma_p": sv.mean / sp.mean,
-        "stress": {
-            "sxz_elastic": se, "sxz_viscous": sv, "sxz_contact": sc, "sxz_particle": sp,
-            "n1_particle": steady("n1_particle")?, "n2_particle": steady("n2_particle")?,
-        },
-    }))
 }

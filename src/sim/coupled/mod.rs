@@ -1,20 +1,31 @@
-//! The coupled IB-LB time step (docs/design.md §4):
+//! The coupled IB-LB time step (docs/design.md §4), in one place: the phase order is written
+//! once, in [`Coupled::step`], and a body carries each phase out ([`Phases`]):
 //!
-//! 1. membrane forces from the current node positions (elastic + viscous) and contact forces
-//!    (node–node between capsules, node–wall; [`crate::contact`]);
-//! 2. spread them onto the lattice, F(x) = Σ_i φ_i Δ(x_i − x) (the field is cleared first,
+//! 1. membrane forces from the current node positions (elastic + viscous);
+//! 2. contact forces (node–node between capsules, node–wall; [`crate::contact`]) and the total
+//!    nodal force ((elastic + viscous) + contact) + external;
+//! 3. spread them onto the lattice, F(x) = Σ_i φ_i Δ(x_i − x) (the field is cleared first,
 //!    only where it was written);
-//! 3. LB collide and stream with that F;
-//! 4. interpolate the velocity of the step (with the half-force correction) to every node and
-//!    move it, x_i ← x_i + u(x_i) Δt.
+//! 4. LB collide and stream with that F;
+//! 5. interpolate the velocity of the step (with the half-force correction) to every node;
+//! 6. move it, x_i ← x_i + u(x_i) Δt (or by the semi-implicit viscous move);
+//! 7. end the step (a distributed body migrates the capsules that changed slab).
+//!
+//! The bodies: [`serial`] (the whole lattice and every capsule in one process) and
+//! [`distributed`] (the lattice split over ranks, each capsule owned by one rank, ghost nodes
+//! and migration). A device backend is a third implementation of [`Phases`] over the same
+//! [`State`]. [`Coupled::checked_step`] adds the per-step instability checks.
 
-use crate::contact::{contact_forces, ContactBox, ContactParams, ContactStats};
+pub mod distributed;
+pub mod serial;
+
+use crate::contact::{ContactBox, ContactParams, ContactStats};
 use crate::ibm::KernelKind;
 use crate::ibm::{self, Grid, WallError};
 pub use crate::membrane::self_mobility::ViscousMove;
 use crate::membrane::Capsules;
-use crate::parallel::capsules::{self as owned, Ownership};
-use crate::sim::FluidSolver;
+use crate::sim::stability::{check_nodes, node_outside, Instability, When};
+use crate::solver::FluidSolver;
 use rayon::prelude::*;
 use std::time::Instant;
 
@@ -32,8 +43,8 @@ pub struct PhaseTimes {
     pub exchange: f64,
 }
 
-/// Fluid plus capsules, advanced together.
-pub struct Coupled {
+/// What both bodies step: the fluid, the capsules held and their per-node vectors.
+pub struct State {
     pub fluid: Box<dyn FluidSolver>,
     pub capsules: Capsules,
     pub grid: Grid,
@@ -45,8 +56,6 @@ pub struct Coupled {
     /// An external force added to every node of each capsule (e.g. buoyancy), one entry per
     /// capsule; zero by default.
     pub node_force: Vec<[f64; 3]>,
-    /// Time spent in each phase since construction.
-    pub times: PhaseTimes,
     /// Contact law and box; contact forces of the last step, separately (for the stresslet).
     pub contact: ContactParams,
     pub(crate) contact_box: ContactBox,
@@ -55,10 +64,6 @@ pub struct Coupled {
     /// What the last contact pass found.
     pub contact_stats: ContactStats,
     pub(crate) spread_buffers: ibm::SpreadBuffers,
-    /// Which capsules this rank holds, when the fluid is distributed over ranks
-    /// ([`crate::parallel::capsules`]); `None` in a serial run. The per-node and per-capsule
-    /// vectors above always refer to the capsules held.
-    pub(crate) ranks: Option<Ownership>,
     /// How nodes move when the membrane is viscous ([`ViscousMove`]).
     pub viscous_move: ViscousMove,
     /// Scratch of the semi-implicit move: self-mobility and displacement of every node held.
@@ -68,7 +73,90 @@ pub struct Coupled {
     pub max_move_iterations: usize,
 }
 
+/// How one body (a decomposition, a device) carries out the phases of [`Coupled::step`] on a
+/// [`State`]. The phases are called in the module docs' order, once each per step. Phases
+/// that exchange data between ranks return the seconds spent exchanging, which
+/// [`PhaseTimes::exchange`] counts instead of the phase.
+///
+/// After [`Phases::replicate`] every capsule is held (outputs, checks and checkpoints read all
+/// of them); a body that spreads capsules over ranks or keeps them on a device gathers them
+/// there.
+pub trait Phases: Send {
+    /// Before the phases: checks that every stencil held stays between the walls and takes
+    /// the capsules this body steps; returns the seconds spent exchanging (its time counts
+    /// with the membrane forces).
+    fn begin(&mut self, s: &mut State) -> Result<f64, WallError>;
+    /// Phase 1.
+    fn membrane_forces(&mut self, s: &mut State);
+    /// Phase 2; returns the seconds spent exchanging.
+    fn contact(&mut self, s: &mut State) -> f64;
+    /// Phase 3.
+    fn spread(&mut self, s: &mut State);
+    /// Phase 4.
+    fn fluid(&mut self, s: &mut State) {
+        s.fluid.step();
+    }
+    /// Phase 5: `s.velocities` (and the contact forces) of every node held; returns the
+    /// seconds spent exchanging.
+    fn interpolate(&mut self, s: &mut State) -> f64;
+    /// Phase 6.
+    fn move_nodes(&mut self, s: &mut State) {
+        s.move_nodes();
+    }
+    /// Phase 7; returns the seconds spent exchanging.
+    fn end(&mut self, _s: &mut State) -> f64 {
+        0.0
+    }
+    /// Makes every capsule held (collective in a distributed run).
+    fn replicate(&mut self, _s: &mut State) {}
+    /// Keeps only the capsules this body steps (after [`Phases::replicate`]).
+    fn own(&mut self, _s: &mut State) {}
+    /// Agrees between ranks on whether a node is bad, before the checks of a step
+    /// ([`Coupled::agree_nodes`]).
+    fn agree_nodes(&mut self, _s: &mut State) {}
+    /// Whether the capsules are shared between ranks.
+    fn is_distributed(&self) -> bool {
+        false
+    }
+    /// Global indices of the capsules held, in the order `s.capsules` holds them.
+    fn held(&self, s: &State) -> Vec<usize> {
+        (0..s.capsules.len()).collect()
+    }
+    /// Nodes received per step beyond the owned ones (distributed runs).
+    fn ghost_nodes_per_step(&self) -> Option<f64> {
+        None
+    }
+    /// Capsules sent or received by migration so far (distributed runs).
+    fn migrated(&self) -> Option<u64> {
+        None
+    }
+}
+
+/// Fluid plus capsules, advanced together: the [`State`] (read through `Deref`, so
+/// `sys.capsules` is the state's) and the body that steps it.
+pub struct Coupled {
+    state: State,
+    body: Box<dyn Phases>,
+    /// Time spent in each phase since construction.
+    pub times: PhaseTimes,
+}
+
+impl std::ops::Deref for Coupled {
+    type Target = State;
+    fn deref(&self) -> &State {
+        &self.state
+    }
+}
+
+impl std::ops::DerefMut for Coupled {
+    fn deref_mut(&mut self) -> &mut State {
+        &mut self.state
+    }
+}
+
 impl Coupled {
+    /// Fluid and capsules, with the body the fluid asks for: [`distributed::Distributed`] when
+    /// the fluid is split between ranks, else [`serial::Serial`].
     pub fn new(
         mut fluid: Box<dyn FluidSolver>,
         capsules: Capsules,
@@ -95,8 +183,12 @@ impl Coupled {
         let counts: Vec<usize> = (0..capsules.len())
             .map(|c| capsules.node_range(c).len())
             .collect();
-        let ranks = Ownership::new(crate::parallel::world(), &*fluid, &counts);
-        Self {
+        let body: Box<dyn Phases> =
+            match distributed::Distributed::new(crate::parallel::world(), &*fluid, &counts) {
+                Some(d) => Box::new(d),
+                None => Box::new(serial::Serial),
+            };
+        let state = State {
             fluid,
             capsules,
             grid,
@@ -104,63 +196,109 @@ impl Coupled {
             forces: vec![[0.0; 3]; n],
             velocities: vec![[0.0; 3]; n],
             node_force: vec![[0.0; 3]; owner.last().map_or(0, |&c| c as usize + 1)],
-            times: PhaseTimes::default(),
             contact,
             contact_box,
             owner,
             contact_forces: vec![[0.0; 3]; n],
             contact_stats: ContactStats::default(),
             spread_buffers: ibm::SpreadBuffers::default(),
-            ranks,
             viscous_move: ViscousMove::Explicit,
             mobility: Vec::new(),
             displacement: Vec::new(),
             max_move_iterations: 0,
+        };
+        Self {
+            state,
+            body,
+            times: PhaseTimes::default(),
         }
+    }
+
+    /// One coupled step: the phase order of the module docs, carried out by the body, each
+    /// phase timed.
+    pub fn step(&mut self) -> Result<(), WallError> {
+        let (b, s) = (&mut self.body, &mut self.state);
+        let t0 = Instant::now();
+        let exchange_begin = b.begin(s)?;
+        b.membrane_forces(s);
+        let t1 = Instant::now();
+        let exchange_contact = b.contact(s);
+        let t2 = Instant::now();
+        b.spread(s);
+        let t3 = Instant::now();
+        b.fluid(s);
+        let t4 = Instant::now();
+        let exchange_back = b.interpolate(s);
+        b.move_nodes(s);
+        let t5 = Instant::now();
+        let exchange_end = b.end(s);
+        let t = &mut self.times;
+        t.membrane_forces += (t1 - t0).as_secs_f64() - exchange_begin;
+        t.contact += (t2 - t1).as_secs_f64() - exchange_contact;
+        t.spread += (t3 - t2).as_secs_f64();
+        t.fluid += (t4 - t3).as_secs_f64();
+        t.interpolate += (t5 - t4).as_secs_f64() - exchange_back;
+        t.exchange += exchange_begin + exchange_contact + exchange_back + exchange_end;
+        Ok(())
+    }
+
+    /// One coupled step with its per-step checks: the ranks agree on bad nodes, every node is
+    /// finite before the step, and every stencil stays between the walls (the step's own
+    /// check); a failure is the [`Instability`] that says where and why (large, but made once
+    /// per run, at its end).
+    #[allow(clippy::result_large_err)]
+    pub fn checked_step(&mut self, at: When) -> Result<(), Instability> {
+        self.agree_nodes();
+        check_nodes(self, at)?;
+        self.step().map_err(|e| node_outside(self, &e, at))
     }
 
     /// Makes every capsule present on this rank (collective in a distributed run; nothing in a
     /// serial one): outputs, checks and checkpoints read all capsules. The next step keeps only
     /// the owned ones again.
     pub fn replicate(&mut self) {
-        owned::replicate(self)
+        self.body.replicate(&mut self.state)
     }
 
     /// Keeps only the capsules this rank owns (after [`Coupled::replicate`]; no collective,
     /// nothing in a serial run).
     pub fn own(&mut self) {
-        owned::own(self)
+        self.body.own(&mut self.state)
     }
 
     /// Whether the capsules are shared between ranks (the fluid is distributed).
     pub fn is_distributed(&self) -> bool {
-        self.ranks.is_some()
+        self.body.is_distributed()
     }
 
     /// Checks this rank's nodes (finite, stencils between the walls) and agrees with the other
     /// ranks; if any rank found a bad node, every rank gathers all capsules, so that the
-    /// checks that follow ([`crate::sim::stability::check_nodes`], [`Coupled::check_inside`])
-    /// report the same node on all of them. Once per step; nothing in a serial run.
+    /// checks that follow ([`check_nodes`], [`State::check_inside`]) report the same node on
+    /// all of them. Once per step; nothing in a serial run.
     pub fn agree_nodes(&mut self) {
-        let Some(o) = &self.ranks else { return };
-        if o.replicated || o.agreed {
-            return;
-        }
-        let bad = self
-            .capsules
-            .positions()
-            .iter()
-            .any(|p| !p.iter().all(|v| v.is_finite()))
-            || self.check_inside().is_err();
-        let any = o.comm.max_i64(bad as i64) != 0;
-        if any {
-            self.replicate();
-        }
-        if let Some(o) = &mut self.ranks {
-            o.agreed = true;
-        }
+        self.body.agree_nodes(&mut self.state)
     }
 
+    /// Global indices of the capsules this rank holds, in the order `self.capsules` holds them:
+    /// all of them (ascending) in a serial run and after [`Coupled::replicate`], else the owned
+    /// ones.
+    pub fn held(&self) -> Vec<usize> {
+        self.body.held(&self.state)
+    }
+
+    /// Distributed runs: the nodes this rank received per step beyond its owned ones (ghosts),
+    /// averaged over the steps so far; `None` in a serial run.
+    pub fn ghost_nodes_per_step(&self) -> Option<f64> {
+        self.body.ghost_nodes_per_step()
+    }
+
+    /// Distributed runs: capsules this rank sent or received by migration so far.
+    pub fn migrated(&self) -> Option<u64> {
+        self.body.migrated()
+    }
+}
+
+impl State {
     /// Capsule and local node index of global node `n`.
     pub fn capsule_of(&self, n: usize) -> (usize, usize) {
         let c = (0..self.capsules.len())
@@ -174,60 +312,6 @@ impl Coupled {
         ibm::check_inside(&self.grid, self.kernel, self.capsules.positions(), |n| {
             self.capsule_of(n)
         })
-    }
-
-    /// One coupled step.
-    pub fn step(&mut self) -> Result<(), WallError> {
-        if self.ranks.is_some() {
-            self.agree_nodes();
-            // Unless the capsules are gathered (for outputs, or because some rank found a bad
-            // node), the agreed check has passed every node held here already.
-            if self.ranks.as_ref().is_some_and(|o| o.replicated) {
-                self.check_inside()?;
-            }
-            owned::step_owned(self);
-            if let Some(o) = &mut self.ranks {
-                o.agreed = false;
-            }
-            return Ok(());
-        }
-        let t0 = Instant::now();
-        self.check_inside()?;
-        self.capsules.compute_forces(1.0);
-        let tc = Instant::now();
-        self.contact_stats = contact_forces(
-            self.capsules.positions(),
-            &self.owner,
-            &self.contact_box,
-            &self.contact,
-            &mut self.contact_forces,
-        );
-        self.sum_forces();
-        let t1 = Instant::now();
-        self.fluid.spread(
-            &mut self.spread_buffers,
-            &self.grid,
-            self.kernel,
-            self.capsules.positions(),
-            &self.forces,
-        );
-        let t2 = Instant::now();
-        self.fluid.step();
-        let t3 = Instant::now();
-        self.fluid.interpolate(
-            &self.grid,
-            self.kernel,
-            self.capsules.positions(),
-            &mut self.velocities,
-        );
-        self.move_nodes();
-        let t4 = Instant::now();
-        self.times.membrane_forces += (tc - t0).as_secs_f64();
-        self.times.contact += (t1 - tc).as_secs_f64();
-        self.times.spread += (t2 - t1).as_secs_f64();
-        self.times.fluid += (t3 - t2).as_secs_f64();
-        self.times.interpolate += (t4 - t3).as_secs_f64();
-        Ok(())
     }
 
     /// The total force of every node held: ((elastic + viscous) + contact) + external, the one
@@ -297,29 +381,6 @@ impl Coupled {
             viscous: st(&self.capsules.viscous_forces()[r.clone()]),
             contact: st(&self.contact_forces[r]),
         }
-    }
-
-    /// Global indices of the capsules this rank holds, in the order `self.capsules` holds them:
-    /// all of them (ascending) in a serial run and after [`Coupled::replicate`], else the owned
-    /// ones.
-    pub fn held(&self) -> Vec<usize> {
-        match &self.ranks {
-            Some(o) => o.ids.clone(),
-            None => (0..self.capsules.len()).collect(),
-        }
-    }
-
-    /// Distributed runs: the nodes this rank received per step beyond its owned ones (ghosts),
-    /// averaged over the steps so far; `None` in a serial run.
-    pub fn ghost_nodes_per_step(&self) -> Option<f64> {
-        self.ranks
-            .as_ref()
-            .map(|o| o.ghost_nodes as f64 / o.steps.max(1) as f64)
-    }
-
-    /// Distributed runs: capsules this rank sent or received by migration so far.
-    pub fn migrated(&self) -> Option<u64> {
-        self.ranks.as_ref().map(|o| o.migrated)
     }
 
     /// Owner capsule of every node.

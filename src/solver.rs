@@ -1,4 +1,7 @@
-//! The fluid behind a trait object, so the storage precision is a run-time choice.
+//! The fluid solver as the run and the immersed boundary see it ([`FluidSolver`]): a trait
+//! object, so that the storage precision is a run-time choice and a distributed fluid
+//! ([`crate::parallel::DistributedFluid`]) is one more implementation of it. It sits below
+//! `parallel` and `sim` in the crate's layers (docs/design.md §6a): both use it, neither owns it.
 
 use crate::fluid::storage::Precision;
 use crate::fluid::{FieldStats, Fluid, ForceField, Storage, Streaming, ZBoundary};
@@ -42,7 +45,7 @@ pub trait FluidSolver: Send + Sync {
     /// [`Fluid::keep_step_velocity`].
     fn keep_step_velocity(&mut self, on: bool);
     /// Clears the force field (to its uniform part) and spreads nodal forces onto it
-    /// ([`ibm::spread_with`]; a distributed fluid onto its own rows only, in the same order).
+    /// ([`ibm::spread_afresh`]; a distributed fluid onto its own rows only, in the same order).
     fn spread(
         &mut self,
         buf: &mut ibm::SpreadBuffers,
@@ -51,10 +54,8 @@ pub trait FluidSolver: Send + Sync {
         positions: &[[f64; 3]],
         forces: &[[f64; 3]],
     ) {
-        let field = self.force_field();
-        field.clear_lazily();
-        ibm::spread_with(buf, grid, k, positions, forces, field);
-        field.settle();
+        let window = ibm::RowWindow::whole(grid);
+        ibm::spread_afresh(buf, grid, k, positions, forces, self.force_field(), &window);
     }
     /// The velocity of the last step interpolated to `positions` ([`ibm::interpolate`] over
     /// [`Fluid::step_velocity`]).
@@ -66,13 +67,13 @@ pub trait FluidSolver: Send + Sync {
         [0..ny, 0..nz]
     }
     /// How a distributed fluid is split between ranks (`None` for a serial fluid).
-    fn blocks(&self) -> Option<crate::parallel::Blocks> {
+    fn blocks(&self) -> Option<crate::fluid::decomposition::Blocks> {
         None
     }
     /// Interpolates only the nodes whose stencil starts in [`FluidSolver::own_block`], exactly
     /// as [`FluidSolver::interpolate`] does, and returns their indices (ascending); the other
     /// entries of `out` are left as they are. Collective (the velocity halo), but nothing is
-    /// gathered: the capsules owned by ranks (`crate::parallel::capsules`) send the velocities
+    /// gathered: the capsules owned by ranks (`crate::sim::coupled::distributed`) send the velocities
     /// to the nodes' owners themselves.
     fn interpolate_own(
         &self,
