@@ -65,11 +65,19 @@ pub struct FluidBench {
     /// AA only: mean time of its neighbour steps and of its local steps
     /// ([`crate::fluid::aa`]), in ms.
     pub ms_aa_steps: Option<[f64; 2]>,
+    /// The same lattice and steps without any force (the force-free collision on every row),
+    /// timed right after, and the forced step over it: what the force costs.
+    pub force_free_ms_per_step: f64,
+    pub forced_over_force_free: f64,
+    /// The forced step again, keeping the step velocity for the interpolation as a coupled
+    /// run does ([`Fluid::keep_step_velocity`]): 24 more bytes written per cell.
+    pub forced_keeping_velocity_ms_per_step: f64,
 }
 
 /// Times `steps` complete fluid steps (force field present everywhere, moving walls) at `size`,
 /// after 4 untimed ones (an even number: the AA pattern starts the timing in its canonical
-/// layout, and an even `steps` times as many steps of each of its two kinds).
+/// layout, and an even `steps` times as many steps of each of its two kinds); then the same
+/// without force, for the cost of the force (issue 23: forced within 1.15× of force-free).
 pub fn bench_fluid<S: Storage>(
     size: [usize; 3],
     steps: usize,
@@ -103,6 +111,25 @@ pub fn bench_fluid<S: Storage>(
         p.1 += 1;
     }
     let dt = t.elapsed().as_secs_f64();
+    fl.force.set_uniform(None);
+    for _ in 0..4 {
+        fl.step();
+    }
+    let t = Instant::now();
+    for _ in 0..steps {
+        fl.step();
+    }
+    let force_free = t.elapsed().as_secs_f64() / steps as f64 * 1e3;
+    fl.force.set_uniform(Some([1e-9, 0.0, 0.0]));
+    fl.keep_step_velocity(true);
+    for _ in 0..4 {
+        fl.step();
+    }
+    let t = Instant::now();
+    for _ in 0..steps {
+        fl.step();
+    }
+    let keeping = t.elapsed().as_secs_f64() / steps as f64 * 1e3;
     let cells = (size[0] * size[1] * size[2]) as f64;
     let mlups = cells * steps as f64 / dt / 1e6;
     let ms_aa_steps = (streaming == Streaming::Aa && steps >= 2)
@@ -131,6 +158,9 @@ pub fn bench_fluid<S: Storage>(
         roofline_in_place_mlups: bound(2 * q * word),
         roofline_ratio: mlups / roofline,
         ms_aa_steps,
+        force_free_ms_per_step: force_free,
+        forced_over_force_free: dt / steps as f64 * 1e3 / force_free,
+        forced_keeping_velocity_ms_per_step: keeping,
     }
 }
 
@@ -409,6 +439,14 @@ impl std::fmt::Display for FluidBench {
         if let Some([n, l]) = r.ms_aa_steps {
             write!(f, "\nAA steps: neighbour {n:.2} ms, local {l:.2} ms")?;
         }
+        write!(
+            f,
+            "\nwithout force: {:.2} ms/step; forced / force-free {:.2}; forced, keeping the step \
+             velocity (as a coupled run): {:.2} ms/step",
+            r.force_free_ms_per_step,
+            r.forced_over_force_free,
+            r.forced_keeping_velocity_ms_per_step
+        )?;
         Ok(())
     }
 }

@@ -181,6 +181,12 @@ fn bench_prints_json() {
         assert_eq!(v["streaming"], streaming);
         assert_eq!(v["ms_aa_steps"].is_array(), streaming == "aa");
         assert!(v["mlups"].as_f64().unwrap() > 0.0);
+        // The cost of the force and of keeping the step velocity, timed in the same run.
+        let ms = v["ms_per_step"].as_f64().unwrap();
+        let free = v["force_free_ms_per_step"].as_f64().unwrap();
+        assert!(free > 0.0 && v["forced_keeping_velocity_ms_per_step"].as_f64().unwrap() > 0.0);
+        let ratio = v["forced_over_force_free"].as_f64().unwrap();
+        assert!((ratio - ms / free).abs() < 1e-9 * ratio, "{v}");
     }
     let out = bin()
         .args(["bench", "--streaming", "ab", "--steps", "1"])
