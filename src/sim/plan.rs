@@ -17,6 +17,13 @@ pub const T_STAR_MIN_STEPS: f64 = 20.0;
 pub const MAX_PLANNED_STEPS: u64 = 100_000_000;
 /// Range of the mean mesh edge in Δx.
 pub const EDGE_RANGE: [f64; 2] = [0.3, 2.0];
+/// Shortest mean edge (Δx) for a viscous membrane (Bq > 0) without a warning. Finer meshes
+/// carry a face-to-face mode of the viscous tension that the two-point kernel does not pass to
+/// the fluid; at Bq = 50 it crumples the membrane once the turning shape is compressed. Quick
+/// capsule (R = 5, two-point kernel, self-mobility move, automatic spring): edge 0.75 Δx stopped
+/// at 51.8 t* (Ca = 0.2) and 9.2 t* (Ca = 1), edge 1.0 Δx ran 70 t* (volume error < 4·10⁻⁴)
+/// and 18–20 t* (docs/validation.md §4).
+pub const VISCOUS_EDGE_MIN: f64 = 0.9;
 
 /// What the run will do and what is suspicious about it.
 #[derive(Debug, Clone, Default)]
@@ -59,6 +66,11 @@ pub fn plan(d: &Derived, tau: f64, mean_edge: Option<f64>) -> Plan {
                 "the mesh's mean edge is {e:.3} Δx, outside {:.1}–{:.1} Δx where the IB \
                  membrane is resolved (choose the mesh for the radius: icosphere n ≈ 1.6 R)",
                 EDGE_RANGE[0], EDGE_RANGE[1]
+            ));
+        }
+        if d.capsule.as_ref().is_some_and(|cd| cd.mu_m > 0.0) && e < VISCOUS_EDGE_MIN {
+            p.warnings.push(format!(
+                "membrane viscosity on a mesh of mean edge {e:.2} Δx (below {VISCOUS_EDGE_MIN}                  Δx): the viscous tension develops a face-to-face mode the kernel does not see,                  which at large Bq crumples the membrane after about one turn of the shape                  (γ̇t ≈ 8–10; docs/validation.md §4); a coarser mesh (capsule.mesh ≈ 1.2 R)                  holds longer"
             ));
         }
     }
@@ -117,6 +129,14 @@ mod tests {
         };
         let (ok, tau) = d("");
         assert!(plan(&ok, tau, Some(0.75)).warnings.is_empty());
+        // With membrane viscosity the same mesh is warned about, a coarser one is not.
+        let l = crate::config::parse(&text(""), "t", &["capsule.boussinesq=50".into()]).unwrap();
+        let v = Derived::from_config(&l.config);
+        assert!(plan(&v, tau, Some(0.75))
+            .warnings
+            .iter()
+            .any(|w| w.starts_with("membrane viscosity on a mesh")));
+        assert!(plan(&v, tau, Some(1.0)).warnings.is_empty());
         let (t, tau) = d("tau");
         assert!(plan(&t, tau, Some(0.75))
             .warnings
