@@ -682,7 +682,8 @@ pub fn lock_output(out: &Path) -> Result<OutputLock> {
                 if let Some(pid) = owner {
                     if Path::new(&format!("/proc/{pid}")).exists() {
                         bail!(
-                            "another sweep (process {pid}) is running into {}; wait for it to end or stop it                              (its lock is {})",
+                            "another sweep (process {pid}) is running into {}; wait for it to end or stop it \
+                             (its lock is {})",
                             out.display(),
                             path.display()
                         );

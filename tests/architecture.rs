@@ -176,3 +176,37 @@ fn uses_are_read_from_paths_and_groups_not_comments() {
     let got: Vec<String> = uses(text).into_iter().collect();
     assert_eq!(got, ["fluid", "ibm", "io", "units"]);
 }
+
+/// No string literal on one source line holds a run of spaces between words: the trace of a
+/// message broken over lines without its `\` continuation, which prints the next line's
+/// indentation in the middle of a sentence.
+#[test]
+fn messages_have_no_lost_line_continuations() {
+    let mut files = Vec::new();
+    sources(
+        Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/src")),
+        &mut files,
+    );
+    let mut bad = Vec::new();
+    for f in &files {
+        let text = std::fs::read_to_string(f).unwrap();
+        for (n, line) in text.lines().enumerate() {
+            let code = line.trim_start();
+            if code.starts_with("//") {
+                continue;
+            }
+            // The quoted pieces of the line (odd-numbered fields between quotes).
+            for (k, piece) in code.split('"').enumerate() {
+                let inner = piece.trim();
+                if k % 2 == 1 && !inner.is_empty() && inner.contains("        ") {
+                    bad.push(format!("{}:{}: {}", f.display(), n + 1, code));
+                }
+            }
+        }
+    }
+    assert!(
+        bad.is_empty(),
+        "runs of spaces inside messages:\n{}",
+        bad.join("\n")
+    );
+}

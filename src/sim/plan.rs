@@ -22,7 +22,8 @@ pub const EDGE_RANGE: [f64; 2] = [0.3, 2.0];
 /// the fluid; at Bq = 50 it crumples the membrane once the turning shape is compressed. Quick
 /// capsule (R = 5, two-point kernel, self-mobility move, automatic spring): edge 0.75 Δx stopped
 /// at 51.8 t* (Ca = 0.2) and 9.2 t* (Ca = 1), edge 1.0 Δx ran 70 t* (volume error < 4·10⁻⁴)
-/// and 18–20 t* (docs/validation.md §4).
+/// and 18–20 t*; self-mobility scale 64 instead of 16 held the 0.75 Δx mesh at Ca = 1 for the
+/// 20 t* (docs/validation.md §4).
 pub const VISCOUS_EDGE_MIN: f64 = 0.9;
 
 /// What the run will do and what is suspicious about it.
@@ -70,7 +71,11 @@ pub fn plan(d: &Derived, tau: f64, mean_edge: Option<f64>) -> Plan {
         }
         if d.capsule.as_ref().is_some_and(|cd| cd.mu_m > 0.0) && e < VISCOUS_EDGE_MIN {
             p.warnings.push(format!(
-                "membrane viscosity on a mesh of mean edge {e:.2} Δx (below {VISCOUS_EDGE_MIN}                  Δx): the viscous tension develops a face-to-face mode the kernel does not see,                  which at large Bq crumples the membrane after about one turn of the shape                  (γ̇t ≈ 8–10; docs/validation.md §4); a coarser mesh (capsule.mesh ≈ 1.2 R)                  holds longer"
+                "membrane viscosity on a mesh of mean edge {e:.2} Δx (below {VISCOUS_EDGE_MIN} Δx): \
+                 the viscous tension develops a face-to-face mode the kernel does not see, which \
+                 at large Bq crumples the membrane after about one turn of the shape (γ̇t ≈ 8–10; \
+                 docs/validation.md §4); a coarser mesh (capsule.mesh ≈ 1.2 R) holds longer, and \
+                 with ibm.viscous_move = \"self_mobility\" so does ibm.self_mobility_scale = 64"
             ));
         }
     }
