@@ -111,25 +111,22 @@ pub fn bench_fluid<S: Storage>(
         p.1 += 1;
     }
     let dt = t.elapsed().as_secs_f64();
+    // ms per step of `steps` steps after 4 untimed ones, in the fluid's state as set.
+    let ms_per_step = |fl: &mut Fluid<S>| {
+        for _ in 0..4 {
+            fl.step();
+        }
+        let t = Instant::now();
+        for _ in 0..steps {
+            fl.step();
+        }
+        t.elapsed().as_secs_f64() / steps as f64 * 1e3
+    };
     fl.force.set_uniform(None);
-    for _ in 0..4 {
-        fl.step();
-    }
-    let t = Instant::now();
-    for _ in 0..steps {
-        fl.step();
-    }
-    let force_free = t.elapsed().as_secs_f64() / steps as f64 * 1e3;
+    let force_free = ms_per_step(&mut fl);
     fl.force.set_uniform(Some([1e-9, 0.0, 0.0]));
     fl.keep_step_velocity(true);
-    for _ in 0..4 {
-        fl.step();
-    }
-    let t = Instant::now();
-    for _ in 0..steps {
-        fl.step();
-    }
-    let keeping = t.elapsed().as_secs_f64() / steps as f64 * 1e3;
+    let keeping = ms_per_step(&mut fl);
     let cells = (size[0] * size[1] * size[2]) as f64;
     let mlups = cells * steps as f64 / dt / 1e6;
     let ms_aa_steps = (streaming == Streaming::Aa && steps >= 2)

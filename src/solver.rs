@@ -44,8 +44,15 @@ pub trait FluidSolver: Send + Sync {
     fn import_populations(&mut self, bytes: &[u8], steps: u64) -> Result<(), String>;
     /// [`Fluid::keep_step_velocity`].
     fn keep_step_velocity(&mut self, on: bool);
-    /// Clears the force field (to its uniform part) and spreads nodal forces onto it
-    /// ([`ibm::spread_afresh`]; a distributed fluid onto its own rows only, in the same order).
+    /// The rows and planes of the lattice that this process's force field holds, and where
+    /// ([`ibm::RowWindow`]): the whole lattice for a serial fluid, the block and its halo
+    /// offsets for a distributed one.
+    fn force_window(&self, grid: &Grid) -> ibm::RowWindow {
+        ibm::RowWindow::whole(grid)
+    }
+    /// Clears the force field (to its uniform part) and spreads nodal forces onto the rows of
+    /// [`FluidSolver::force_window`] ([`ibm::spread_afresh`]; a distributed fluid onto its own
+    /// rows only, each cell summing in the serial order).
     fn spread(
         &mut self,
         buf: &mut ibm::SpreadBuffers,
@@ -54,7 +61,7 @@ pub trait FluidSolver: Send + Sync {
         positions: &[[f64; 3]],
         forces: &[[f64; 3]],
     ) {
-        let window = ibm::RowWindow::whole(grid);
+        let window = self.force_window(grid);
         ibm::spread_afresh(buf, grid, k, positions, forces, self.force_field(), &window);
     }
     /// The velocity of the last step interpolated to `positions` ([`ibm::interpolate`] over

@@ -295,8 +295,8 @@ impl<S: Storage> FluidSolver for DistributedFluid<S> {
         x + self.size[0] * (y + self.size[1] * z)
     }
     fn force_field(&mut self) -> &mut ForceField {
-        // The slab's own field: uniform body forces apply as they are. Spreading membrane
-        // forces onto a slab is not implemented (capsule runs refuse several ranks).
+        // The slab's own field with its halo: uniform body forces apply as they are, nodal
+        // forces are spread onto the rows of `force_window`.
         &mut self.local.force
     }
     /// As [`Fluid::init_couette`] with the global plane index of every local plane (the same
@@ -465,33 +465,17 @@ impl<S: Storage> FluidSolver for DistributedFluid<S> {
     fn keep_step_velocity(&mut self, on: bool) {
         self.local.keep_step_velocity(on)
     }
-    /// Spreads onto the block's own rows and planes, each cell summing in the serial order
-    /// ([`ibm::spread_window`]); every rank is given the nodes near it.
-    fn spread(
-        &mut self,
-        buf: &mut ibm::SpreadBuffers,
-        grid: &Grid,
-        k: KernelKind,
-        positions: &[[f64; 3]],
-        forces: &[[f64; 3]],
-    ) {
+    /// The block's own rows and planes, inside its halo: spreading onto them sums each cell
+    /// in the serial order ([`ibm::spread_window`]); every rank is given the nodes near it.
+    fn force_window(&self, _grid: &Grid) -> ibm::RowWindow {
         let [rows, planes] = self.block();
-        let window = ibm::RowWindow {
+        ibm::RowWindow {
             rows,
             offset: self.halo.y,
             field_ny: self.local.size()[1],
             planes,
             plane_offset: self.halo.z[0],
-        };
-        ibm::spread_afresh(
-            buf,
-            grid,
-            k,
-            positions,
-            forces,
-            &mut self.local.force,
-            &window,
-        );
+        }
     }
     /// Every node is interpolated by the rank holding the row where its stencil starts
     /// ([`FluidSolver::interpolate_own`]); the velocities are then gathered, so every rank has

@@ -81,8 +81,6 @@ struct Ghosts {
     contact: Vec<[f64; 3]>,
     /// The rank that sent it and the node's index there.
     origin: Vec<(usize, f64)>,
-    /// This rank's share of the contact statistics.
-    share: PartialContactStats,
 }
 
 impl Distributed {
@@ -471,7 +469,7 @@ impl Phases for Distributed {
             .map(|p| crate::ibm::starts_in(&s.grid, s.kernel, p, &block))
             .collect();
         g.contact = vec![[0.0; 3]; n];
-        g.share = contact_forces_counted(
+        self.share = contact_forces_counted(
             &g.positions,
             &cap,
             &s.contact_box,
@@ -532,7 +530,6 @@ impl Phases for Distributed {
         let exchange = tb.elapsed().as_secs_f64();
         s.sum_forces();
         let owned = s.capsules.num_nodes();
-        self.share = g.share;
         self.ghost_nodes += (n - owned.min(n)) as u64;
         self.steps += 1;
         exchange
