@@ -246,15 +246,17 @@ pub use crate::ibm::kernel::KernelKind;
 pub struct Ibm {
     #[serde(default)]
     pub kernel: KernelKind,
-    /// How the nodes of a viscous membrane move: `"explicit"` (x ← x + u Δt, the default) or
-    /// `"self_mobility"` (the Maxwell branch's stiff part implicit against the kernel's
-    /// self-mobility, [`crate::membrane::self_mobility`]).
+    /// How the nodes of a viscous membrane move: `"self_mobility"` (the default: the Maxwell
+    /// branch's stiff part implicit against the kernel's self-mobility,
+    /// [`crate::membrane::self_mobility`]) or `"explicit"` (x ← x + u Δt, the classical
+    /// coupling, stable only for a soft spring: E_M ≤ 0.15 μ, 0.03 μ when capsules touch).
     #[serde(default)]
     pub viscous_move: ViscousMoveKind,
     /// Factor on the self-mobility Σ_x Δ(x_i − x)²/ρ₀ of `viscous_move = "self_mobility"`
-    /// (> 0). A larger factor damps a stiffer spring (measured on the quick capsule: 4 holds
-    /// E_M/k_S = 72 for 15 t*, 16 holds 288 for 20 t*); the capsule changes by < 0.5 % from 16
-    /// to 32 (docs/validation.md).
+    /// (> 0). A larger factor damps a stiffer spring and the face-to-face mode of the viscous
+    /// tension (measured on the quick capsule: 4 holds E_M/k_S = 72 for 15 t*, 16 holds 288 for
+    /// 20 t* at Ca = 0.2; at Ca = 1, Bq = 50 16 stops at 9.3 t*, 64 runs the 20 t*); the capsule
+    /// changes by < 0.5 % from 16 to 32 and by about 1 % from 16 to 64 (docs/validation.md §2–§4).
     #[serde(default = "default_self_mobility_scale")]
     pub self_mobility_scale: f64,
     /// Most conjugate-gradient iterations of the semi-implicit move per step (≥ 1).
@@ -277,13 +279,13 @@ impl Default for Ibm {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum ViscousMoveKind {
-    #[default]
     Explicit,
+    #[default]
     SelfMobility,
 }
 
 /// Default `ibm.self_mobility_scale`.
-pub const DEFAULT_SELF_MOBILITY_SCALE: f64 = 16.0;
+pub const DEFAULT_SELF_MOBILITY_SCALE: f64 = 64.0;
 fn default_self_mobility_scale() -> f64 {
     DEFAULT_SELF_MOBILITY_SCALE
 }

@@ -135,6 +135,8 @@ pub struct CapsuleDerived {
     /// semi-implicit move, else [`MAXWELL_STABILITY_CAP`] for one capsule and
     /// [`MAXWELL_CONTACT_CAP`] for several).
     pub maxwell_cap: f64,
+    /// The self-mobility scale of the semi-implicit move, or `None` with the explicit move.
+    pub self_mobility_scale: Option<f64>,
     pub t_m: f64,
     /// t_M γ̇: the Maxwell branch is a converged dashpot for t_M γ̇ ≲ 0.1.
     pub t_m_shear: f64,
@@ -181,6 +183,7 @@ impl Derived {
                 e_m,
                 maxwell_modulus: ratio,
                 maxwell_cap,
+                self_mobility_scale: implicit.then_some(c.ibm.self_mobility_scale),
                 t_m: if e_m > 0.0 { mu_m / e_m } else { 0.0 },
                 t_m_shear: if e_m > 0.0 { mu_m / e_m * g } else { 0.0 },
                 k_v: cap.volume_modulus * k_s / cap.radius,
@@ -264,9 +267,10 @@ mod tests {
 
     /// The automatic spring: at the paper's settings (Bq = 50, Ca = 0.2) t_M γ̇ = 0.05 needs
     /// E_M ≈ 0.21 μ. The explicit move caps it at 0.15 μ for one capsule and 0.03 μ for a
-    /// suspension (a jump between the φ panels); the self-mobility move gives 0.05 to both.
+    /// suspension (a jump between the φ panels); the self-mobility move, the default, gives
+    /// 0.05 to both.
     #[test]
-    fn automatic_spring_is_one_rule_with_the_self_mobility_move() {
+    fn automatic_spring_is_one_rule_with_the_default_move() {
         let base = "[domain]\nsize=[64,64,64]\n[flow]\nreynolds=0.01\n[run]\nduration=1.0\noutput_every=0.1\n\
                     [capsule]\nradius=8.0\ncapillary=0.2\nboussinesq=50.0\n";
         let tm = |extra: &str| {
@@ -274,12 +278,12 @@ mod tests {
             let cd = Derived::from_config(&l.config).capsule.unwrap();
             (cd.t_m_shear, cd.e_m * 6.0)
         };
-        let sm = "[ibm]\nviscous_move=\"self_mobility\"\n";
+        let ex = "[ibm]\nviscous_move=\"explicit\"\n";
         let susp = "[suspension]\ncount=10\npacking=\"random\"\n";
-        let (one_ex, e_one) = tm("");
-        let (many_ex, _) = tm(susp);
-        let (one_sm, e_sm) = tm(sm);
-        let (many_sm, _) = tm(&format!("{sm}{susp}"));
+        let (one_ex, e_one) = tm(ex);
+        let (many_ex, _) = tm(&format!("{ex}{susp}"));
+        let (one_sm, e_sm) = tm("");
+        let (many_sm, _) = tm(susp);
         assert!((e_one - MAXWELL_STABILITY_CAP).abs() < 1e-12, "{e_one}");
         assert!(
             one_ex > 0.06 && many_ex > 5.0 * one_ex,

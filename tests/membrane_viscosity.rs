@@ -42,9 +42,10 @@ fn steady(s: &serde_json::Value, key: &str) -> f64 {
     s[key]["mean"].as_f64().unwrap()
 }
 
-/// Where the explicit step is stable (E_M/k_S = 18, the automatic spring here) the
-/// semi-implicit move gives the same capsule: steady D and θ over 4 t* within 0.5 %
-/// (measured 0.1 % and 0.02 % over 16 t*; the slip it allows is m·|Δφ_v| per step).
+/// Where the explicit step is stable (E_M/k_S = 18, the explicit move's automatic spring here)
+/// the semi-implicit move at its default scale 64 gives the same capsule: D and θ of the last
+/// fifth of 4 t* within 1 % (measured 0.53 % and 0.02 %; 0.1 % and 0.02 % at scale 16 over
+/// 16 t*: the slip the move allows, m·|Δφ_v| per step, grows with the scale).
 #[test]
 fn self_mobility_matches_explicit_where_both_are_stable() {
     let dir = tmpdir("visc", "agree");
@@ -55,7 +56,7 @@ fn self_mobility_matches_explicit_where_both_are_stable() {
     for key in ["D", "theta"] {
         let (a, b) = (steady(&se, key), steady(&ss, key));
         assert!(
-            (a - b).abs() < 5e-3 * a.abs(),
+            (a - b).abs() < 1e-2 * a.abs(),
             "{key}: explicit {a}, self-mobility {b}"
         );
     }

@@ -173,12 +173,40 @@ fn advance(text: &str, size: f64) -> f64 {
     x as f64
 }
 
+/// Pen position of every span and the total width, in pixels at `size`. A superscript
+/// followed directly by a subscript (or the other way round) is stacked, as in typeset
+/// Σ^v_xz: both start at the same pen position and the wider one sets the advance.
+fn layout(spans: &[Span], size: f64) -> (Vec<f64>, f64) {
+    let mut at = Vec::with_capacity(spans.len());
+    let mut pen = 0.0;
+    // Start and width of the script just placed, if the span before was one.
+    let mut script: Option<(Level, f64, f64)> = None;
+    for s in spans {
+        let w = advance(&s.text, level_metrics(s.level, size).0);
+        match (s.level, script) {
+            (Level::Sub | Level::Sup, Some((prev, start, pw))) if prev != s.level => {
+                at.push(start);
+                pen = start + pw.max(w);
+                script = None;
+            }
+            (Level::Sub | Level::Sup, _) => {
+                at.push(pen);
+                script = Some((s.level, pen, w));
+                pen += w;
+            }
+            (Level::Base, _) => {
+                at.push(pen);
+                script = None;
+                pen += w;
+            }
+        }
+    }
+    (at, pen)
+}
+
 /// Width in pixels of `markup` at `size`.
 pub fn width(markup: &str, size: f64) -> f64 {
-    parse(markup)
-        .iter()
-        .map(|s| advance(&s.text, level_metrics(s.level, size).0))
-        .sum()
+    layout(&parse(markup), size).1
 }
 
 /// Where text sits relative to its anchor point, and whether it reads upwards (a y-axis label).
@@ -234,7 +262,7 @@ pub fn draw<DB: DrawingBackend>(
     place: Place,
 ) -> Result<(), String> {
     let spans = parse(markup);
-    let total = width(markup, size);
+    let (pens, total) = layout(&spans, size);
     // Text-local frame: x along the text from its start, y down from the anchor, baseline at
     // y = `baseline`.
     let x_start = match place.h {
@@ -267,8 +295,8 @@ pub fn draw<DB: DrawingBackend>(
         FontTransform::None
     };
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
-    let mut pen = x_start;
-    for span in &spans {
+    for (span, offset) in spans.iter().zip(pens) {
+        let pen = x_start + offset;
         let (px, shift) = level_metrics(span.level, size);
         let base_y = baseline + shift;
         let style = TextStyle::from(("sans-serif", px).into_font())
@@ -356,7 +384,6 @@ pub fn draw<DB: DrawingBackend>(
                 }
             }
         }
-        pen += span_width;
     }
     Ok(())
 }
@@ -392,6 +419,24 @@ mod tests {
         );
         assert_eq!(plain("t_{L} (units of t*)"), "tL (units of t*)");
         assert_eq!(plain("x^{"), "x^{");
+    }
+
+    /// Σ^v_xz stacks its scripts: the sub- and superscript start at the same place, and the
+    /// symbol is as wide as Σ plus the wider script, not plus both.
+    #[test]
+    fn scripts_after_one_another_are_stacked() {
+        let size = 20.0;
+        let spans = parse("Σ^{v}_{xz} = 1");
+        let (at, total) = layout(&spans, size);
+        assert_eq!(at[1], at[2], "{at:?}");
+        let script = |t: &str| advance(t, size * SCRIPT_SCALE);
+        let sigma = advance("Σ", size);
+        assert!((at[3] - (sigma + script("xz"))).abs() < 1e-9, "{at:?}");
+        assert!((total - at[3] - advance(" = 1", size)).abs() < 1e-9);
+        assert!((width("Σ^{v}_{xz}", size) - (sigma + script("xz").max(script("v")))).abs() < 1e-9);
+        // Scripts apart from one another are not stacked.
+        let (apart, _) = layout(&parse("t_{L} x^{2}"), size);
+        assert!(apart[3] > apart[1]);
     }
 
     #[test]

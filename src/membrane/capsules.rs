@@ -306,7 +306,8 @@ impl Capsules {
 
     /// The semi-implicit node displacements of one step ([`super::self_mobility`]): from the
     /// interpolated velocities `u`, the self-mobility `mobility` of every node and this step's
-    /// viscous forces, solves (M⁻¹ + G K) Δx = M⁻¹ u − (1 − a) φ_v per capsule into `dx`.
+    /// viscous forces, solves (M⁻¹ + G K) Δx = M⁻¹ u − (1 − a) φ_v per capsule into `dx`, and
+    /// removes the volume change of the slip Δx − u ([`super::self_mobility::remove_volume_slip`]).
     /// Parallel over capsules, each solved alone, so the result does not depend on the number
     /// of threads. Returns the most iterations any capsule took. Without membrane viscosity
     /// `dx` = `u`.
@@ -331,20 +332,30 @@ impl Capsules {
             .map_init(super::self_mobility::Scratch::default, |s, (c, d)| {
                 let r = offs[c]..offs[c + 1];
                 let tpl = &self.templates[self.template_of[c]];
-                super::self_mobility::solve_move(
+                let x = &self.positions[r.clone()];
+                let it = super::self_mobility::solve_move(
                     &tpl.reference,
                     &tpl.mesh.faces,
-                    &self.positions[r.clone()],
+                    x,
                     gain,
                     relax,
                     &mobility[r.clone()],
                     &u[r.clone()],
-                    &self.viscous[r],
+                    &self.viscous[r.clone()],
                     d,
                     max_iterations,
                     s,
                 )
-                .iterations
+                .iterations;
+                super::self_mobility::remove_volume_slip(
+                    &tpl.mesh.faces,
+                    x,
+                    &u[r],
+                    d,
+                    &mut s.grad,
+                    &mut s.moved,
+                );
+                it
             })
             .max()
             .unwrap_or(0)

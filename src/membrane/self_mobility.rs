@@ -196,6 +196,9 @@ pub struct Scratch {
     q: Vec<[f64; 3]>,
     /// Inverse diagonal blocks (M⁻¹ + G K_ii)⁻¹ of the preconditioner.
     pinv: Vec<[[f64; 3]; 3]>,
+    /// The volume gradient and moved positions of [`remove_volume_slip`].
+    pub grad: Vec<[f64; 3]>,
+    pub moved: Vec<[f64; 3]>,
 }
 
 /// Solves (★) for one capsule: `dx` ← the node displacements of the step, from the interpolated
@@ -281,6 +284,46 @@ pub fn solve_move(
         } else {
             0.0
         },
+    }
+}
+
+/// Removes from the move's slip δ_i = Δx_i − u_i Δt its part along the volume gradient
+/// g_i = ∂V/∂x_i at the explicitly moved nodes x + u Δt: δ ← δ − (Σ g·δ / Σ g·g) g, so that
+/// the slip changes the enclosed volume of the explicit move by nothing to first order in δ
+/// (the interpolated velocity of the incompressible fluid keeps it to the interpolation's
+/// accuracy). Without it the slip of squeezed capsules in dense suspensions drifts their volume
+/// (docs/validation.md §6). `grad` and `moved` are scratch.
+pub fn remove_volume_slip(
+    faces: &[[u32; 3]],
+    x: &[[f64; 3]],
+    u: &[[f64; 3]],
+    dx: &mut [[f64; 3]],
+    grad: &mut Vec<[f64; 3]>,
+    moved: &mut Vec<[f64; 3]>,
+) {
+    moved.clear();
+    moved.extend(
+        x.iter()
+            .zip(u)
+            .map(|(p, v)| [p[0] + v[0], p[1] + v[1], p[2] + v[2]]),
+    );
+    grad.clear();
+    grad.resize(x.len(), [0.0; 3]);
+    super::volume::add_volume_gradient(1.0, moved, faces, moved[0], grad);
+    let (mut num, mut den) = (0.0, 0.0);
+    for ((g, d), v) in grad.iter().zip(dx.iter()).zip(u) {
+        for a in 0..3 {
+            num += g[a] * (d[a] - v[a]);
+            den += g[a] * g[a];
+        }
+    }
+    if den > 0.0 {
+        let k = num / den;
+        for (d, g) in dx.iter_mut().zip(grad.iter()) {
+            for a in 0..3 {
+                d[a] -= k * g[a];
+            }
+        }
     }
 }
 
@@ -533,6 +576,60 @@ mod tests {
     }
 
     /// The two-point kernel's self-weight: 1 on a lattice node, 1/8 at a cell centre.
+    /// After [`remove_volume_slip`] a random slip changes the volume only at second order:
+    /// V(x + u + δ) − V(x + u) falls like ε² with the slip's size ε (from 10⁻² to 10⁻³ by
+    /// ≥ 90×; unprojected it falls like ε), and a slip already tangential is kept.
+    #[test]
+    fn the_projected_slip_keeps_the_volume() {
+        let (mesh, _, x) = deformed(5);
+        let o = x[0];
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let u: Vec<[f64; 3]> = (0..x.len())
+            .map(|_| std::array::from_fn(|_| 0.01 * (rng.random::<f64>() - 0.5)))
+            .collect();
+        let noise: Vec<[f64; 3]> = (0..x.len())
+            .map(|_| std::array::from_fn(|_| rng.random::<f64>() - 0.5))
+            .collect();
+        let base: Vec<[f64; 3]> = x
+            .iter()
+            .zip(&u)
+            .map(|(p, v)| std::array::from_fn(|a| p[a] + v[a]))
+            .collect();
+        let v0 = crate::membrane::volume::volume_about(&base, &mesh.faces, o);
+        let (mut grad, mut scratch) = (Vec::new(), Vec::new());
+        let mut change = |eps: f64, project: bool, grad: &mut Vec<[f64; 3]>| {
+            let mut dx: Vec<[f64; 3]> = u
+                .iter()
+                .zip(&noise)
+                .map(|(v, n)| std::array::from_fn(|a| v[a] + eps * n[a]))
+                .collect();
+            if project {
+                remove_volume_slip(&mesh.faces, &x, &u, &mut dx, grad, &mut scratch);
+            }
+            let moved: Vec<[f64; 3]> = x
+                .iter()
+                .zip(&dx)
+                .map(|(p, d)| std::array::from_fn(|a| p[a] + d[a]))
+                .collect();
+            (crate::membrane::volume::volume_about(&moved, &mesh.faces, o) - v0).abs()
+        };
+        let (p1, p2) = (change(1e-2, true, &mut grad), change(1e-3, true, &mut grad));
+        let (r1, r2) = (
+            change(1e-2, false, &mut grad),
+            change(1e-3, false, &mut grad),
+        );
+        assert!(p1 / p2 > 90.0, "projected: {p1:e} {p2:e}");
+        assert!(
+            r1 / r2 < 11.0 && p1 < 0.1 * r1,
+            "raw: {r1:e} {r2:e}, projected {p1:e}"
+        );
+        // A slip orthogonal to the volume gradient is left as it is.
+        let (mut g, mut m) = (Vec::new(), Vec::new());
+        let mut dx = u.clone();
+        remove_volume_slip(&mesh.faces, &x, &u, &mut dx, &mut g, &mut m);
+        assert_eq!(dx, u);
+    }
+
     #[test]
     fn self_mobility_weight_of_the_two_point_kernel() {
         use crate::ibm::KernelKind;

@@ -17,14 +17,21 @@ pub const T_STAR_MIN_STEPS: f64 = 20.0;
 pub const MAX_PLANNED_STEPS: u64 = 100_000_000;
 /// Range of the mean mesh edge in Δx.
 pub const EDGE_RANGE: [f64; 2] = [0.3, 2.0];
-/// Shortest mean edge (Δx) for a viscous membrane (Bq > 0) without a warning. Finer meshes
-/// carry a face-to-face mode of the viscous tension that the two-point kernel does not pass to
-/// the fluid; at Bq = 50 it crumples the membrane once the turning shape is compressed. Quick
-/// capsule (R = 5, two-point kernel, self-mobility move, automatic spring): edge 0.75 Δx stopped
-/// at 51.8 t* (Ca = 0.2) and 9.2 t* (Ca = 1), edge 1.0 Δx ran 70 t* (volume error < 4·10⁻⁴)
-/// and 18–20 t*; self-mobility scale 64 instead of 16 held the 0.75 Δx mesh at Ca = 1 for the
-/// 20 t* (docs/validation.md §4).
+/// Shortest mean edge (Δx) for a viscous membrane (Bq > 0) without a warning, with the explicit
+/// move or a self-mobility scale below [`DAMPING_SCALE`]. Finer meshes carry a face-to-face mode
+/// of the viscous tension that the two-point kernel does not pass to the fluid; at Bq = 50 it
+/// crumples the membrane once the turning shape is compressed. Quick capsule (R = 5, two-point
+/// kernel, automatic spring), self-mobility scale 16: edge 0.75 Δx stopped at 51.8 t*
+/// (Ca = 0.2) and 9.2 t* (Ca = 1), edge 1.0 Δx ran 70 t* (volume error < 4·10⁻⁴) and 18–20 t*
+/// (docs/validation.md §4).
 pub const VISCOUS_EDGE_MIN: f64 = 0.9;
+/// The self-mobility scale from which the face mode is damped on the finer meshes: scale 64
+/// held the 0.75 Δx mesh at Ca = 1, Bq = 50 for 20 t* (and 128 gives the same D).
+pub const DAMPING_SCALE: f64 = 64.0;
+/// Shortest mean edge (Δx) for a viscous membrane without a warning at a scale of at least
+/// [`DAMPING_SCALE`]: the finest mesh measured to hold there (0.75 Δx; 0.55 Δx failed at
+/// scale 16).
+pub const VISCOUS_EDGE_MIN_DAMPED: f64 = 0.7;
 
 /// What the run will do and what is suspicious about it.
 #[derive(Debug, Clone, Default)]
@@ -69,13 +76,23 @@ pub fn plan(d: &Derived, tau: f64, mean_edge: Option<f64>) -> Plan {
                 EDGE_RANGE[0], EDGE_RANGE[1]
             ));
         }
-        if d.capsule.as_ref().is_some_and(|cd| cd.mu_m > 0.0) && e < VISCOUS_EDGE_MIN {
+        let viscous = d.capsule.as_ref().filter(|cd| cd.mu_m > 0.0);
+        let damped = viscous
+            .and_then(|cd| cd.self_mobility_scale)
+            .is_some_and(|s| s >= DAMPING_SCALE);
+        let min = if damped {
+            VISCOUS_EDGE_MIN_DAMPED
+        } else {
+            VISCOUS_EDGE_MIN
+        };
+        if viscous.is_some() && e < min {
             p.warnings.push(format!(
-                "membrane viscosity on a mesh of mean edge {e:.2} Δx (below {VISCOUS_EDGE_MIN} Δx): \
+                "membrane viscosity on a mesh of mean edge {e:.2} Δx (below {min} Δx): \
                  the viscous tension develops a face-to-face mode the kernel does not see, which \
                  at large Bq crumples the membrane after about one turn of the shape (γ̇t ≈ 8–10; \
                  docs/validation.md §4); a coarser mesh (capsule.mesh ≈ 1.2 R) holds longer, and \
-                 with ibm.viscous_move = \"self_mobility\" so does ibm.self_mobility_scale = 64"
+                 so does ibm.viscous_move = \"self_mobility\" with ibm.self_mobility_scale ≥ \
+                 {DAMPING_SCALE} (the defaults) down to {VISCOUS_EDGE_MIN_DAMPED} Δx"
             ));
         }
     }
@@ -134,14 +151,29 @@ mod tests {
         };
         let (ok, tau) = d("");
         assert!(plan(&ok, tau, Some(0.75)).warnings.is_empty());
-        // With membrane viscosity the same mesh is warned about, a coarser one is not.
-        let l = crate::config::parse(&text(""), "t", &["capsule.boussinesq=50".into()]).unwrap();
-        let v = Derived::from_config(&l.config);
-        assert!(plan(&v, tau, Some(0.75))
-            .warnings
-            .iter()
-            .any(|w| w.starts_with("membrane viscosity on a mesh")));
-        assert!(plan(&v, tau, Some(1.0)).warnings.is_empty());
+        // With membrane viscosity and the default move the 0.75 Δx mesh is not warned about, a
+        // finer one is; with the explicit move or a weak damping the 0.75 Δx mesh is too, a
+        // coarser one not.
+        let viscous = |extra: &[&str]| {
+            let mut set = vec!["capsule.boussinesq=50".to_string()];
+            set.extend(extra.iter().map(|s| s.to_string()));
+            Derived::from_config(&crate::config::parse(&text(""), "t", &set).unwrap().config)
+        };
+        let warned = |d: &Derived, e: f64| {
+            plan(d, tau, Some(e))
+                .warnings
+                .iter()
+                .any(|w| w.starts_with("membrane viscosity on a mesh"))
+        };
+        let v = viscous(&[]);
+        assert!(!warned(&v, 0.75) && warned(&v, 0.6));
+        for weak in [
+            viscous(&["ibm.viscous_move=\"explicit\""]),
+            viscous(&["ibm.self_mobility_scale=16"]),
+        ] {
+            assert!(warned(&weak, 0.75));
+            assert!(plan(&weak, tau, Some(1.0)).warnings.is_empty());
+        }
         let (t, tau) = d("tau");
         assert!(plan(&t, tau, Some(0.75))
             .warnings

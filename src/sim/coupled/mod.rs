@@ -64,7 +64,9 @@ pub struct State {
     /// What the last contact pass found.
     pub contact_stats: ContactStats,
     pub(crate) spread_buffers: ibm::SpreadBuffers,
-    /// How nodes move when the membrane is viscous ([`ViscousMove`]).
+    /// How nodes move when the membrane is viscous ([`ViscousMove`]; by default the
+    /// semi-implicit move with `ibm.self_mobility_scale`'s default, as a run from a
+    /// configuration gets it).
     pub viscous_move: ViscousMove,
     /// Scratch of the semi-implicit move: self-mobility and displacement of every node held.
     mobility: Vec<f64>,
@@ -202,7 +204,10 @@ impl Coupled {
             contact_forces: vec![[0.0; 3]; n],
             contact_stats: ContactStats::default(),
             spread_buffers: ibm::SpreadBuffers::default(),
-            viscous_move: ViscousMove::Explicit,
+            viscous_move: ViscousMove::SelfMobility {
+                scale: crate::config::DEFAULT_SELF_MOBILITY_SCALE,
+                iterations: crate::config::DEFAULT_SELF_MOBILITY_ITERATIONS,
+            },
             mobility: Vec::new(),
             displacement: Vec::new(),
             max_move_iterations: 0,
