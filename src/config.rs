@@ -262,6 +262,11 @@ pub struct Ibm {
     /// Most conjugate-gradient iterations of the semi-implicit move per step (≥ 1).
     #[serde(default = "default_self_mobility_iterations")]
     pub self_mobility_iterations: usize,
+    /// Relative residual at which the conjugate gradients of the semi-implicit move stop
+    /// (0 < tolerance < 1; in the preconditioner's norm, relative to the right-hand side
+    /// M⁻¹ u Δt − (1 − a) φ_v).
+    #[serde(default = "default_self_mobility_tolerance")]
+    pub self_mobility_tolerance: f64,
 }
 
 impl Default for Ibm {
@@ -271,6 +276,7 @@ impl Default for Ibm {
             viscous_move: ViscousMoveKind::default(),
             self_mobility_scale: DEFAULT_SELF_MOBILITY_SCALE,
             self_mobility_iterations: DEFAULT_SELF_MOBILITY_ITERATIONS,
+            self_mobility_tolerance: DEFAULT_SELF_MOBILITY_TOLERANCE,
         }
     }
 }
@@ -293,6 +299,11 @@ fn default_self_mobility_scale() -> f64 {
 pub const DEFAULT_SELF_MOBILITY_ITERATIONS: usize = 200;
 fn default_self_mobility_iterations() -> usize {
     DEFAULT_SELF_MOBILITY_ITERATIONS
+}
+/// Default `ibm.self_mobility_tolerance`.
+pub const DEFAULT_SELF_MOBILITY_TOLERANCE: f64 = crate::membrane::self_mobility::TOLERANCE;
+fn default_self_mobility_tolerance() -> f64 {
+    DEFAULT_SELF_MOBILITY_TOLERANCE
 }
 
 /// `[contact]`: the capsule–capsule and capsule–wall repulsion (docs/design.md §3; the paper's
@@ -668,6 +679,13 @@ fn validate(l: &Loaded) -> Result<(), ConfigError> {
             return err(
                 "ibm.self_mobility_iterations",
                 "must be at least 1, got 0".into(),
+            );
+        }
+        let tol = c.ibm.self_mobility_tolerance;
+        if !(tol > 0.0 && tol < 1.0) {
+            return err(
+                "ibm.self_mobility_tolerance",
+                format!("must be between 0 and 1 (exclusive), got {tol}"),
             );
         }
         if !positive(c.ibm.self_mobility_scale) {

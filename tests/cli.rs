@@ -230,6 +230,10 @@ fn capsule_input_errors_say_what_is_wrong_once() {
             vec!["capsule.capillary=abc".into()],
             vec!["from --set capsule.capillary"],
         ),
+        (
+            vec!["ibm.self_mobility_tolerance=0".into()],
+            vec!["ibm.self_mobility_tolerance", "between 0 and 1"],
+        ),
     ];
     for (sets, needles) in cases {
         let mut c = bin();

@@ -249,7 +249,11 @@ fn viscous_membrane_at_rest_roughness_table() {
             let mv = if scale == 0.0 {
                 ViscousMove::Explicit
             } else {
-                ViscousMove::SelfMobility { scale, iterations }
+                ViscousMove::SelfMobility {
+                    scale,
+                    iterations,
+                    tolerance: capsflow::membrane::self_mobility::TOLERANCE,
+                }
             };
             let mut c = at_rest::Case::quick(spring, mv);
             if paper {

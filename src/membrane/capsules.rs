@@ -318,6 +318,7 @@ impl Capsules {
         u: &[[f64; 3]],
         dx: &mut [[f64; 3]],
         max_iterations: usize,
+        tolerance: f64,
     ) -> usize {
         let visc = self.model.viscosity;
         if !visc.is_active() {
@@ -344,6 +345,7 @@ impl Capsules {
                     &self.viscous[r.clone()],
                     d,
                     max_iterations,
+                    tolerance,
                     s,
                 )
                 .iterations;

@@ -40,7 +40,8 @@
 //! (★) is symmetric positive definite; it is solved per capsule by conjugate gradients with a
 //! block-Jacobi preconditioner (the node's own 3×3 block I/m_i + G K_ii), starting from the
 //! explicit move Δx = u Δt. At the paper's settings
-//! (G = E_M ≈ 0.2 μ) m G λ_max(K) ≈ 1, so a handful of iterations reach 10⁻¹⁰.
+//! (G = E_M ≈ 0.2 μ) m G λ_max(K) ≈ 1, so a handful of iterations reach 10⁻¹⁰; the default
+//! stop is a relative residual of 10⁻⁴ ([`TOLERANCE`]).
 
 // The CG vector updates read best with node and axis indices.
 #![allow(clippy::needless_range_loop)]
@@ -58,8 +59,13 @@ pub enum ViscousMove {
     Explicit,
     /// The stiff part of the Maxwell branch implicit against the kernel's self-mobility
     /// m_i = scale · Σ_x Δ(x_i − x)² / ρ₀ (module docs), solved with at most `iterations`
-    /// conjugate-gradient iterations per step.
-    SelfMobility { scale: f64, iterations: usize },
+    /// conjugate-gradient iterations per step, stopped at the relative residual `tolerance`.
+    SelfMobility {
+        scale: f64,
+        iterations: usize,
+        #[serde(default = "default_tolerance")]
+        tolerance: f64,
+    },
 }
 
 /// Per-face data frozen during one solve: F, C⁻¹ and J.
@@ -79,8 +85,17 @@ pub struct SolveStats {
     pub residual: f64,
 }
 
-/// Relative residual (in the preconditioner's norm) at which the solve stops.
-pub const TOLERANCE: f64 = 1e-10;
+/// Default relative residual (in the preconditioner's norm, relative to the right-hand side)
+/// at which the solve stops. The right-hand side is dominated by M⁻¹ u Δt, which the
+/// explicit start already meets, so this bounds the error of the slip against the whole
+/// move. Measured (docs/validation.md §2): on the quick capsule at Ca = 1, Bq = 50 over
+/// 20 t*, 10⁻⁴ against 10⁻¹⁰ moves D by at most 1.6·10⁻⁵ (10⁻⁶: 8.5·10⁻⁸), D̄ by 0.003 %,
+/// t_L by 0.03 %; the dense φ = 0.25 test is unchanged to its printed digits; the move
+/// costs 131 ms instead of 400 ms per step at φ = 0.4, Bq = 50 (128³, 400 capsules).
+pub const TOLERANCE: f64 = 1e-4;
+fn default_tolerance() -> f64 {
+    TOLERANCE
+}
 /// Default most iterations per solve.
 pub const MAX_ITERATIONS: usize = 200;
 
@@ -216,6 +231,7 @@ pub fn solve_move(
     phi_v: &[[f64; 3]],
     dx: &mut [[f64; 3]],
     max_iterations: usize,
+    tolerance: f64,
     s: &mut Scratch,
 ) -> SolveStats {
     let n = x.len();
@@ -250,7 +266,7 @@ pub fn solve_move(
     }
     s.p.copy_from_slice(&s.z);
     let mut rz = dot(&s.r, &s.z);
-    let target = TOLERANCE * TOLERANCE * bnorm;
+    let target = tolerance * tolerance * bnorm;
     let mut it = 0;
     while rz > target && it < max_iterations {
         tangent_apply(reference, faces, &s.frozen, &s.p, &mut s.q);
@@ -523,6 +539,7 @@ mod tests {
             &phi,
             &mut dx,
             MAX_ITERATIONS,
+            1e-10,
             &mut s,
         );
         assert!(st.iterations > 0 && st.iterations < 60, "{st:?}");
@@ -553,6 +570,7 @@ mod tests {
             &zero,
             &mut dx,
             MAX_ITERATIONS,
+            1e-10,
             &mut s,
         );
         assert!(dx
@@ -570,12 +588,12 @@ mod tests {
             &zero,
             &mut dx,
             MAX_ITERATIONS,
+            1e-10,
             &mut s,
         );
         assert_eq!(dx, u);
     }
 
-    /// The two-point kernel's self-weight: 1 on a lattice node, 1/8 at a cell centre.
     /// After [`remove_volume_slip`] a random slip changes the volume only at second order:
     /// V(x + u + δ) − V(x + u) falls like ε² with the slip's size ε (from 10⁻² to 10⁻³ by
     /// ≥ 90×; unprojected it falls like ε), and a slip already tangential is kept.
@@ -630,6 +648,7 @@ mod tests {
         assert_eq!(dx, u);
     }
 
+    /// The two-point kernel's self-weight: 1 on a lattice node, 1/8 at a cell centre.
     #[test]
     fn self_mobility_weight_of_the_two_point_kernel() {
         use crate::ibm::KernelKind;

@@ -155,6 +155,7 @@ pub fn build(l: &Loaded, d: &Derived, base: &Path) -> Result<Coupled> {
         crate::config::ViscousMoveKind::SelfMobility => ViscousMove::SelfMobility {
             scale: c.ibm.self_mobility_scale,
             iterations: c.ibm.self_mobility_iterations,
+            tolerance: c.ibm.self_mobility_tolerance,
         },
     };
     sys.contact = crate::contact::ContactParams {

@@ -207,6 +207,7 @@ impl Coupled {
             viscous_move: ViscousMove::SelfMobility {
                 scale: crate::config::DEFAULT_SELF_MOBILITY_SCALE,
                 iterations: crate::config::DEFAULT_SELF_MOBILITY_ITERATIONS,
+                tolerance: crate::config::DEFAULT_SELF_MOBILITY_TOLERANCE,
             },
             mobility: Vec::new(),
             displacement: Vec::new(),
@@ -340,7 +341,12 @@ impl State {
     /// semi-implicit displacement of [`ViscousMove::SelfMobility`] (which then replaces the
     /// stored node velocities).
     pub(crate) fn move_nodes(&mut self) {
-        if let ViscousMove::SelfMobility { scale, iterations } = self.viscous_move {
+        if let ViscousMove::SelfMobility {
+            scale,
+            iterations,
+            tolerance,
+        } = self.viscous_move
+        {
             if self.capsules.model().viscosity.is_active() {
                 let kernel = self.kernel;
                 let n = self.capsules.num_nodes();
@@ -357,6 +363,7 @@ impl State {
                     &self.velocities,
                     &mut self.displacement,
                     iterations,
+                    tolerance,
                 );
                 self.max_move_iterations = self.max_move_iterations.max(it);
                 std::mem::swap(&mut self.velocities, &mut self.displacement);
