@@ -281,6 +281,21 @@ impl Default for Ibm {
     }
 }
 
+impl Ibm {
+    /// The node move these settings ask for.
+    pub fn viscous_move(&self) -> crate::membrane::self_mobility::ViscousMove {
+        use crate::membrane::self_mobility::ViscousMove;
+        match self.viscous_move {
+            ViscousMoveKind::Explicit => ViscousMove::Explicit,
+            ViscousMoveKind::SelfMobility => ViscousMove::SelfMobility {
+                scale: self.self_mobility_scale,
+                iterations: self.self_mobility_iterations,
+                tolerance: self.self_mobility_tolerance,
+            },
+        }
+    }
+}
+
 /// `ibm.viscous_move`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -296,7 +311,7 @@ fn default_self_mobility_scale() -> f64 {
     DEFAULT_SELF_MOBILITY_SCALE
 }
 /// Default `ibm.self_mobility_iterations`.
-pub const DEFAULT_SELF_MOBILITY_ITERATIONS: usize = 200;
+pub const DEFAULT_SELF_MOBILITY_ITERATIONS: usize = crate::membrane::self_mobility::MAX_ITERATIONS;
 fn default_self_mobility_iterations() -> usize {
     DEFAULT_SELF_MOBILITY_ITERATIONS
 }

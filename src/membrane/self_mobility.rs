@@ -63,7 +63,6 @@ pub enum ViscousMove {
     SelfMobility {
         scale: f64,
         iterations: usize,
-        #[serde(default = "default_tolerance")]
         tolerance: f64,
     },
 }
@@ -93,9 +92,6 @@ pub struct SolveStats {
 /// t_L by 0.03 %; the dense φ = 0.25 test is unchanged to its printed digits; the move
 /// costs 131 ms instead of 400 ms per step at φ = 0.4, Bq = 50 (128³, 400 capsules).
 pub const TOLERANCE: f64 = 1e-4;
-fn default_tolerance() -> f64 {
-    TOLERANCE
-}
 /// Default most iterations per solve.
 pub const MAX_ITERATIONS: usize = 200;
 
@@ -212,8 +208,8 @@ pub struct Scratch {
     /// Inverse diagonal blocks (M⁻¹ + G K_ii)⁻¹ of the preconditioner.
     pinv: Vec<[[f64; 3]; 3]>,
     /// The volume gradient and moved positions of [`remove_volume_slip`].
-    pub grad: Vec<[f64; 3]>,
-    pub moved: Vec<[f64; 3]>,
+    pub(super) grad: Vec<[f64; 3]>,
+    pub(super) moved: Vec<[f64; 3]>,
 }
 
 /// Solves (★) for one capsule: `dx` ← the node displacements of the step, from the interpolated

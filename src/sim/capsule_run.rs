@@ -9,7 +9,7 @@ use crate::io::vtk::{self, Array};
 use crate::membrane::shape::Shape;
 use crate::membrane::{mesh_io, Capsules, LawKind, MembraneParams, Mesh};
 use crate::parallel::is_root;
-use crate::sim::coupled::{Coupled, Stresslets, ViscousMove};
+use crate::sim::coupled::{Coupled, Stresslets};
 use crate::sim::driver::{self, Outcome, RunOptions};
 use crate::sim::stability::{self, When};
 use crate::sim::suspension::{self, SUSPENSION_COLUMNS};
@@ -150,14 +150,7 @@ pub fn build(l: &Loaded, d: &Derived, base: &Path) -> Result<Coupled> {
     let fluid = crate::sim::build_fluid_in(l, d, world, shape)?;
     let periodic_z = c.domain.boundary_z == BoundaryZ::Periodic;
     let mut sys = Coupled::new(fluid, capsules, c.ibm.kernel, periodic_z);
-    sys.viscous_move = match c.ibm.viscous_move {
-        crate::config::ViscousMoveKind::Explicit => ViscousMove::Explicit,
-        crate::config::ViscousMoveKind::SelfMobility => ViscousMove::SelfMobility {
-            scale: c.ibm.self_mobility_scale,
-            iterations: c.ibm.self_mobility_iterations,
-            tolerance: c.ibm.self_mobility_tolerance,
-        },
-    };
+    sys.viscous_move = c.ibm.viscous_move();
     sys.contact = crate::contact::ContactParams {
         range: c.contact.range,
         strength: c.contact.strength * sys.capsules.params().k_s,

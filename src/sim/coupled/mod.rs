@@ -204,11 +204,7 @@ impl Coupled {
             contact_forces: vec![[0.0; 3]; n],
             contact_stats: ContactStats::default(),
             spread_buffers: ibm::SpreadBuffers::default(),
-            viscous_move: ViscousMove::SelfMobility {
-                scale: crate::config::DEFAULT_SELF_MOBILITY_SCALE,
-                iterations: crate::config::DEFAULT_SELF_MOBILITY_ITERATIONS,
-                tolerance: crate::config::DEFAULT_SELF_MOBILITY_TOLERANCE,
-            },
+            viscous_move: crate::config::Ibm::default().viscous_move(),
             mobility: Vec::new(),
             displacement: Vec::new(),
             max_move_iterations: 0,
