@@ -3,16 +3,21 @@
 //! **Format** (all integers little-endian):
 //!
 //! ```text
-//! header (24 bytes):  magic b"CAPSCKPT" | u32 version (= 1) | u32 CRC-32 of the payload
+//! header (24 bytes):  magic b"CAPSCKPT" | u32 version (= 2) | u32 CRC-32 of the payload
 //!                     | u64 payload length
 //! payload, in order:  u64 step | f64 initial fluid mass (the drift reference)
 //!                     | str resolved [input] table (TOML) | str base folder of relative paths
 //!                     | str precision ("f64"/"f32") | 3 × u64 lattice size
 //!                     | bytes populations (shifted f*, storage precision, direction-major)
 //!                     | f64s node positions (x, y, z per node) | f64s Maxwell states (6 per face)
+//!                     | f64s slip of the last semi-implicit move (x, y, z per node, or none)
 //! str, bytes:         u64 length, then the bytes (str: UTF-8)
 //! f64s:               u64 count, then the values
 //! ```
+//!
+//! Version 1 (before 2026-12-21) had no slip section; it is still read, with an empty slip, and
+//! such a run continues with the explicit start of its next solve instead of the warm one
+//! (the same move to the solver's tolerance, not bit for bit).
 //!
 //! The force field is not stored: the run clears and rebuilds it before every step, and a
 //! checkpoint is taken only after a complete step. Files are written to a temporary name,
@@ -26,8 +31,8 @@ use std::path::{Path, PathBuf};
 
 /// The first bytes of every checkpoint.
 pub const MAGIC: &[u8; 8] = b"CAPSCKPT";
-/// The format version this build writes and reads.
-pub const VERSION: u32 = 1;
+/// The format version this build writes (it reads this one and version 1).
+pub const VERSION: u32 = 2;
 const HEADER: usize = 24;
 /// Checkpoints kept in `DIR/checkpoints/` (older ones are removed).
 pub const KEEP: usize = 3;
@@ -39,7 +44,7 @@ pub enum CheckpointError {
     Io(PathBuf, std::io::Error),
     #[error("not a capsflow checkpoint (bad magic bytes)")]
     Magic,
-    #[error("checkpoint format version {0}, this build reads version {VERSION}")]
+    #[error("checkpoint format version {0}, this build reads versions 1 to {VERSION}")]
     Version(u32),
     #[error("truncated: {got} bytes, the header announces {expected}")]
     Truncated { got: usize, expected: usize },
@@ -70,6 +75,9 @@ pub struct Checkpoint {
     pub positions: Vec<[f64; 3]>,
     /// [`crate::membrane::Capsules::export_viscous_state`].
     pub maxwell: Vec<f64>,
+    /// [`crate::membrane::Capsules::slip`]: the warm start of the next semi-implicit move
+    /// (empty where there is none).
+    pub slip: Vec<[f64; 3]>,
 }
 
 fn put_u64(out: &mut impl Write, v: u64) -> std::io::Result<()> {
@@ -193,6 +201,7 @@ impl Checkpoint {
         put_bytes(&mut p, &self.populations)?;
         put_f64s(&mut p, self.positions.as_flattened())?;
         put_f64s(&mut p, &self.maxwell)?;
+        put_f64s(&mut p, self.slip.as_flattened())?;
         p.flush()?;
         Ok((p.crc.finalize(), p.len, p.inner))
     }
@@ -217,7 +226,7 @@ impl Checkpoint {
             });
         }
         let version = u32::from_le_bytes(b[8..12].try_into().expect("4 bytes"));
-        if version != VERSION {
+        if !(1..=VERSION).contains(&version) {
             return Err(CheckpointError::Version(version));
         }
         let stored = u32::from_le_bytes(b[12..16].try_into().expect("4 bytes"));
@@ -251,6 +260,18 @@ impl Checkpoint {
         }
         let positions = xyz.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
         let maxwell = r.f64s("Maxwell states")?;
+        let slip = if version >= 2 {
+            let s = r.f64s("slip")?;
+            if s.len() % 3 != 0 {
+                return Err(CheckpointError::Malformed(format!(
+                    "{} slip values is not a multiple of 3",
+                    s.len()
+                )));
+            }
+            s.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
+        } else {
+            Vec::new()
+        };
         if r.at != payload.len() {
             return Err(CheckpointError::Malformed(format!(
                 "{} bytes after the last section",
@@ -267,6 +288,7 @@ impl Checkpoint {
             populations,
             positions,
             maxwell,
+            slip,
         })
     }
 
@@ -360,7 +382,28 @@ mod tests {
             populations: (0..19 * 64 * 8).map(|i| (i * 7 % 251) as u8).collect(),
             positions: vec![[1.0, 2.0, 3.5], [-0.25, f64::MIN_POSITIVE, 7.0]],
             maxwell: vec![0.1, 0.2, 0.3, 1.0, 0.0, 1.0],
+            slip: vec![[1e-3, -2e-4, 0.0], [0.0, 5e-5, -1e-6]],
         }
+    }
+
+    /// A version-1 file (no slip section) still reads, with an empty slip.
+    #[test]
+    fn reads_version_1_without_the_slip() {
+        let c = Checkpoint {
+            slip: Vec::new(),
+            ..sample()
+        };
+        let b = c.to_bytes();
+        // version 2 with an empty slip ends with its zero count: drop it, re-seal as version 1
+        let payload = &b[HEADER..b.len() - 8];
+        let mut v1 = header(crc32fast::hash(payload), payload.len() as u64).to_vec();
+        v1[8..12].copy_from_slice(&1u32.to_le_bytes());
+        v1.extend_from_slice(payload);
+        assert_eq!(Checkpoint::from_bytes(&v1).unwrap(), c);
+        // and a version-2 reader does not take a version-1 payload as version 2
+        let mut wrong = v1.clone();
+        wrong[8..12].copy_from_slice(&2u32.to_le_bytes());
+        assert!(Checkpoint::from_bytes(&wrong).is_err());
     }
 
     #[test]
@@ -395,10 +438,10 @@ mod tests {
             Err(CheckpointError::Magic)
         ));
         let mut v2 = b.clone();
-        v2[8] = 2;
+        v2[8] = 3;
         assert!(matches!(
             Checkpoint::from_bytes(&v2),
-            Err(CheckpointError::Version(2))
+            Err(CheckpointError::Version(3))
         ));
         // A foreign payload with a valid header and checksum: lengths that run past the end.
         let mut f = b[..24].to_vec();

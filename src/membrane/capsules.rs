@@ -93,6 +93,7 @@ pub struct CapsulePart {
     pub positions: Vec<[f64; 3]>,
     pub elastic: Vec<[f64; 3]>,
     pub viscous: Vec<[f64; 3]>,
+    pub slip: Vec<[f64; 3]>,
     pub states: Vec<MaxwellState>,
     pub stats: CapsuleStats,
 }
@@ -109,6 +110,9 @@ pub struct Capsules {
     positions: Vec<[f64; 3]>,
     elastic: Vec<[f64; 3]>,
     viscous: Vec<[f64; 3]>,
+    /// The slip Δx − u Δt of the last semi-implicit move ([`super::self_mobility`]), the
+    /// next solve's starting guess.
+    slip: Vec<[f64; 3]>,
     /// Maxwell states in blocks of `LANES` faces, capsule c owning blocks
     /// `block_offsets[c]..block_offsets[c + 1]`.
     states: Vec<MaxwellLanes>,
@@ -130,6 +134,7 @@ impl Capsules {
             positions: Vec::new(),
             elastic: Vec::new(),
             viscous: Vec::new(),
+            slip: Vec::new(),
             states: Vec::new(),
             block_offsets: vec![0],
             stats: Vec::new(),
@@ -202,6 +207,7 @@ impl Capsules {
         self.positions.extend_from_slice(&x);
         self.elastic.resize(self.positions.len(), [0.0; 3]);
         self.viscous.resize(self.positions.len(), [0.0; 3]);
+        self.slip.resize(self.positions.len(), [0.0; 3]);
         self.node_offsets.push(self.positions.len());
         self.face_offsets
             .push(self.face_offsets.last().unwrap() + fresh.len());
@@ -259,6 +265,28 @@ impl Capsules {
     pub fn viscous_forces(&self) -> &[[f64; 3]] {
         &self.viscous
     }
+    /// The slip Δx − u Δt of the last semi-implicit move, per node (zero before the first
+    /// and without membrane viscosity): the warm start of the next
+    /// [`Capsules::self_mobility_moves`], so part of the state a checkpoint keeps.
+    pub fn slip(&self) -> &[[f64; 3]] {
+        &self.slip
+    }
+    /// Restores the slip ([`Capsules::slip`]); an empty `slip` sets it to zero (a checkpoint
+    /// without one: the next solve starts from the explicit move).
+    pub fn set_slip(&mut self, slip: &[[f64; 3]]) -> Result<(), MembraneError> {
+        if slip.is_empty() {
+            self.slip.iter_mut().for_each(|s| *s = [0.0; 3]);
+            return Ok(());
+        }
+        if slip.len() != self.slip.len() {
+            return Err(MembraneError::NodeCount {
+                got: slip.len(),
+                expected: self.slip.len(),
+            });
+        }
+        self.slip.copy_from_slice(slip);
+        Ok(())
+    }
     /// Per-capsule scalars from the last [`Capsules::compute_forces`].
     pub fn stats(&self) -> &[CapsuleStats] {
         &self.stats
@@ -312,7 +340,7 @@ impl Capsules {
     /// of threads. Returns the most iterations any capsule took. Without membrane viscosity
     /// `dx` = `u`.
     pub fn self_mobility_moves(
-        &self,
+        &mut self,
         dt: f64,
         mobility: &[f64],
         u: &[[f64; 3]],
@@ -328,37 +356,51 @@ impl Capsules {
         let (gain, relax) = (visc.gain(dt), 1.0 - visc.decay(dt));
         let offs = &self.node_offsets;
         let ds = split_by(dx, offs);
+        let slips = split_by(&mut self.slip, offs);
+        let (templates, template_of) = (&self.templates, &self.template_of);
+        let (positions, viscous) = (&self.positions, &self.viscous);
         ds.into_par_iter()
+            .zip(slips)
             .enumerate()
-            .map_init(super::self_mobility::Scratch::default, |s, (c, d)| {
-                let r = offs[c]..offs[c + 1];
-                let tpl = &self.templates[self.template_of[c]];
-                let x = &self.positions[r.clone()];
-                let it = super::self_mobility::solve_move(
-                    &tpl.reference,
-                    &tpl.mesh.faces,
-                    x,
-                    gain,
-                    relax,
-                    &mobility[r.clone()],
-                    &u[r.clone()],
-                    &self.viscous[r.clone()],
-                    d,
-                    max_iterations,
-                    tolerance,
-                    s,
-                )
-                .iterations;
-                super::self_mobility::remove_volume_slip(
-                    &tpl.mesh.faces,
-                    x,
-                    &u[r],
-                    d,
-                    &mut s.grad,
-                    &mut s.moved,
-                );
-                it
-            })
+            .map_init(
+                super::self_mobility::Scratch::default,
+                |s, (c, (d, slip))| {
+                    let r = offs[c]..offs[c + 1];
+                    let tpl = &templates[template_of[c]];
+                    let x = &positions[r.clone()];
+                    let u = &u[r.clone()];
+                    for ((di, ui), si) in d.iter_mut().zip(u).zip(slip.iter()) {
+                        *di = std::array::from_fn(|a| ui[a] + si[a]);
+                    }
+                    let it = super::self_mobility::solve_move(
+                        &tpl.reference,
+                        &tpl.mesh.faces,
+                        x,
+                        gain,
+                        relax,
+                        &mobility[r.clone()],
+                        u,
+                        &viscous[r],
+                        d,
+                        max_iterations,
+                        tolerance,
+                        s,
+                    )
+                    .iterations;
+                    super::self_mobility::remove_volume_slip(
+                        &tpl.mesh.faces,
+                        x,
+                        u,
+                        d,
+                        &mut s.grad,
+                        &mut s.moved,
+                    );
+                    for ((si, di), ui) in slip.iter_mut().zip(d.iter()).zip(u) {
+                        *si = std::array::from_fn(|a| di[a] - ui[a]);
+                    }
+                    it
+                },
+            )
             .max()
             .unwrap_or(0)
     }
@@ -415,7 +457,8 @@ impl Capsules {
             template: self.template_of[c],
             positions: self.positions[r.clone()].to_vec(),
             elastic: self.elastic[r.clone()].to_vec(),
-            viscous: self.viscous[r].to_vec(),
+            viscous: self.viscous[r.clone()].to_vec(),
+            slip: self.slip[r].to_vec(),
             states: self.maxwell_states(c),
             stats: self.stats[c],
         }
@@ -441,7 +484,13 @@ impl Capsules {
             .get(p.template)
             .ok_or(MembraneError::NoTemplate(p.template))?;
         let (nodes, faces) = (tpl.mesh.vertices.len(), tpl.mesh.faces.len());
-        if [p.positions.len(), p.elastic.len(), p.viscous.len()] != [nodes; 3] {
+        if [
+            p.positions.len(),
+            p.elastic.len(),
+            p.viscous.len(),
+            p.slip.len(),
+        ] != [nodes; 4]
+        {
             return Err(MembraneError::NodeCount {
                 got: p.positions.len(),
                 expected: nodes,
@@ -458,6 +507,7 @@ impl Capsules {
         self.positions.extend_from_slice(&p.positions);
         self.elastic.extend_from_slice(&p.elastic);
         self.viscous.extend_from_slice(&p.viscous);
+        self.slip.extend_from_slice(&p.slip);
         self.node_offsets.push(self.positions.len());
         self.face_offsets
             .push(self.face_offsets.last().unwrap() + faces);
@@ -481,6 +531,7 @@ impl Capsules {
         retain_by(&mut self.positions, &node_keep);
         retain_by(&mut self.elastic, &node_keep);
         retain_by(&mut self.viscous, &node_keep);
+        retain_by(&mut self.slip, &node_keep);
         retain_by(&mut self.states, &block_keep);
         let counts: Vec<[usize; 3]> = (0..self.len())
             .filter(|&c| keep[c])
@@ -507,8 +558,10 @@ impl Capsules {
         }
     }
 
-    /// Forgets the viscous history: S_M = 0 and C_prev = the current C for every face.
+    /// Forgets the viscous history: S_M = 0 and C_prev = the current C for every face, and no
+    /// slip.
     pub fn reset_viscous_history(&mut self) {
+        self.slip.iter_mut().for_each(|s| *s = [0.0; 3]);
         let mut blocks = Vec::with_capacity(self.states.len());
         for c in 0..self.len() {
             let tpl = &self.templates[self.template_of[c]];

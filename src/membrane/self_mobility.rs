@@ -144,9 +144,16 @@ pub fn tangent_apply(
     }
 }
 
-/// The 3×3 diagonal blocks of K (node i's own stiffness, K_ii = Σ_faces∋i A0 ∂(F δS ∇₀N_i)/∂w_i),
-/// for the block-Jacobi preconditioner: for a unit displacement e_a of corner k,
-/// δF = e_a ⊗ ∇₀N_k and δC_pq = F_ap g_q + g_p F_aq with g = ∇₀N_k.
+/// The 3×3 diagonal blocks of K (node i's own stiffness), for the block-Jacobi
+/// preconditioner, in closed form. For a unit displacement e_a of corner k with g = ∇₀N_k,
+/// δF = e_a ⊗ g, δC = f_a gᵀ + g f_aᵀ (f_a the a-th row of F), and the force change at the same
+/// corner is A0 F δS g with δS = J C⁻¹ δC C⁻¹. With h = C⁻¹ g, v = F h and the tangent-plane
+/// projector P = F C⁻¹ Fᵀ this is
+///
+///   K_kk[b][a] = Σ_faces∋k A0 J ( (g·h) P_ba + v_b v_a ),
+///
+/// symmetric, one rank-one update and one scaled projector per corner instead of nine
+/// stress evaluations. The test beside checks it against the matrix-free product.
 fn diagonal_blocks(
     reference: &Reference,
     faces: &[[u32; 3]],
@@ -155,20 +162,27 @@ fn diagonal_blocks(
 ) {
     out.iter_mut().for_each(|b| *b = [[0.0; 3]; 3]);
     for ((f, r), fz) in faces.iter().zip(&reference.faces).zip(frozen) {
+        let (ci, fm) = (fz.ci, fz.f);
+        // Q = F C⁻¹ (3×2), P = Q Fᵀ
+        let q: [[f64; 2]; 3] = std::array::from_fn(|b| {
+            [
+                fm[b][0] * ci.xx + fm[b][1] * ci.xy,
+                fm[b][0] * ci.xy + fm[b][1] * ci.yy,
+            ]
+        });
+        let proj: [[f64; 3]; 3] = std::array::from_fn(|b| {
+            std::array::from_fn(|a| q[b][0] * fm[a][0] + q[b][1] * fm[a][1])
+        });
+        let w = r.a0 * fz.j;
         for k in 0..3 {
             let g = r.grad[k];
-            for a in 0..3 {
-                let fa = fz.f[a];
-                let dc = Sym2::new(
-                    2.0 * fa[0] * g[0],
-                    fa[0] * g[1] + g[0] * fa[1],
-                    2.0 * fa[1] * g[1],
-                );
-                let ds = fz.ci.sandwich(dc).scale(fz.j);
-                let p = pk1(&fz.f, ds);
-                let blk = &mut out[f[k] as usize];
-                for (b, row) in p.iter().enumerate() {
-                    blk[b][a] += r.a0 * (row[0] * g[0] + row[1] * g[1]);
+            let h = [ci.xx * g[0] + ci.xy * g[1], ci.xy * g[0] + ci.yy * g[1]];
+            let gh = g[0] * h[0] + g[1] * h[1];
+            let v: [f64; 3] = std::array::from_fn(|b| fm[b][0] * h[0] + fm[b][1] * h[1]);
+            let blk = &mut out[f[k] as usize];
+            for b in 0..3 {
+                for a in 0..3 {
+                    blk[b][a] += w * (gh * proj[b][a] + v[b] * v[a]);
                 }
             }
         }
@@ -214,7 +228,10 @@ pub struct Scratch {
 
 /// Solves (★) for one capsule: `dx` ← the node displacements of the step, from the interpolated
 /// velocities `u` (times Δt = 1), this step's viscous forces `phi_v`, the self-mobilities
-/// `mobility` (> 0), the Maxwell gain G and relaxation 1 − a.
+/// `mobility` (> 0), the Maxwell gain G and relaxation 1 − a. On entry `dx` is the starting
+/// guess: `u` is the explicit move, `u` plus the last step's slip the warm start of a run
+/// ([`super::Capsules::self_mobility_moves`]), which leaves only the slip's change per step to
+/// the iterations.
 #[allow(clippy::too_many_arguments)]
 pub fn solve_move(
     reference: &Reference,
@@ -247,8 +264,8 @@ pub fn solve_move(
         }
         *b = inverse3(p);
     }
-    // b = M⁻¹ u − (1 − a) φ_v ; x0 = u  ⇒  r0 = b − A x0 = −(1 − a) φ_v − G K u
-    dx.copy_from_slice(u);
+    // b = M⁻¹ u − (1 − a) φ_v ; x0 = dx as given (u plus a guess of the slip δ = x0 − u)
+    //   ⇒  r0 = b − A x0 = −(1 − a) φ_v − M⁻¹ δ − G K x0
     tangent_apply(reference, faces, &s.frozen, dx, &mut s.q);
     let mut bnorm = 0.0;
     for i in 0..n {
@@ -256,7 +273,8 @@ pub fn solve_move(
         let pb = mul3(&s.pinv[i], b);
         bnorm += b[0] * pb[0] + b[1] * pb[1] + b[2] * pb[2];
         for a in 0..3 {
-            s.r[i][a] = -relax * phi_v[i][a] - gain * s.q[i][a];
+            s.r[i][a] =
+                -relax * phi_v[i][a] - (dx[i][a] - u[i][a]) / mobility[i] - gain * s.q[i][a];
         }
         s.z[i] = mul3(&s.pinv[i], s.r[i]);
     }
@@ -522,7 +540,7 @@ mod tests {
             .collect();
         let (u, phi) = (random_field(n, 8), random_field(n, 9));
         let (gain, relax) = (0.3, 0.02);
-        let mut dx = vec![[0.0; 3]; n];
+        let mut dx = u.clone();
         let mut s = Scratch::default();
         let st = solve_move(
             &reference,
@@ -564,7 +582,10 @@ mod tests {
             &mobility,
             &t,
             &zero,
-            &mut dx,
+            {
+                dx.copy_from_slice(&t);
+                &mut dx
+            },
             MAX_ITERATIONS,
             1e-10,
             &mut s,
@@ -582,12 +603,62 @@ mod tests {
             &mobility,
             &u,
             &zero,
-            &mut dx,
+            {
+                dx.copy_from_slice(&u);
+                &mut dx
+            },
             MAX_ITERATIONS,
             1e-10,
             &mut s,
         );
         assert_eq!(dx, u);
+    }
+
+    /// The warm start: from the converged move itself the solve stops at once and returns it;
+    /// from the explicit start and from a wrong guess it reaches the same move to the
+    /// tolerance's accuracy.
+    #[test]
+    fn self_mobility_warm_start_reaches_the_same_move() {
+        let (mesh, reference, x) = deformed(5);
+        let n = x.len();
+        let mobility = vec![0.4; n];
+        let (u, phi) = (random_field(n, 3), random_field(n, 4));
+        let mut s = Scratch::default();
+        let mut solve = |start: Vec<[f64; 3]>| {
+            let mut dx = start;
+            let st = solve_move(
+                &reference,
+                &mesh.faces,
+                &x,
+                0.3,
+                0.02,
+                &mobility,
+                &u,
+                &phi,
+                &mut dx,
+                MAX_ITERATIONS,
+                1e-10,
+                &mut s,
+            );
+            (dx, st.iterations)
+        };
+        let (cold, it_cold) = solve(u.clone());
+        let (again, it_again) = solve(cold.clone());
+        assert!(it_cold > 3, "{it_cold}");
+        assert_eq!(it_again, 0);
+        assert_eq!(again, cold);
+        let wrong: Vec<[f64; 3]> = cold
+            .iter()
+            .zip(random_field(n, 6))
+            .map(|(c, e)| std::array::from_fn(|a| c[a] + 0.1 * e[a]))
+            .collect();
+        let (warm, _) = solve(wrong);
+        let d = warm
+            .iter()
+            .zip(&cold)
+            .flat_map(|(a, b)| (0..3).map(move |k| (a[k] - b[k]).abs()))
+            .fold(0.0f64, f64::max);
+        assert!(d < 1e-8, "{d}");
     }
 
     /// After [`remove_volume_slip`] a random slip changes the volume only at second order:

@@ -353,10 +353,16 @@ pub fn run_capsules_from(
             if ck.positions.iter().flatten().any(|v| !v.is_finite()) {
                 bail!("checkpoint holds non-finite membrane node positions");
             }
+            if ck.slip.iter().flatten().any(|v| !v.is_finite()) {
+                bail!("checkpoint holds a non-finite slip of the semi-implicit move");
+            }
             sys.capsules.positions_mut().copy_from_slice(&ck.positions);
             sys.capsules
                 .import_viscous_state(&ck.maxwell)
                 .context("checkpoint: Maxwell states")?;
+            sys.capsules
+                .set_slip(&ck.slip)
+                .context("checkpoint: slip of the semi-implicit move")?;
             (
                 FluidOutput::resume(dir, ck.mass0, ck.step)?,
                 CsvWriter::resume_on_root(&dir.join("capsules.csv"), &CAPSULE_COLUMNS, ck.step)
@@ -508,6 +514,7 @@ impl driver::Stepper for CapsuleRun<'_> {
         );
         ck.positions = self.sys.capsules.positions().to_vec();
         ck.maxwell = self.sys.capsules.export_viscous_state();
+        ck.slip = self.sys.capsules.slip().to_vec();
         ck
     }
     fn cells(&self) -> usize {

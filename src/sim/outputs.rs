@@ -241,6 +241,7 @@ pub fn fluid_checkpoint(
         populations: fl.export_populations(),
         positions: Vec::new(),
         maxwell: Vec::new(),
+        slip: Vec::new(),
     }
 }
 

@@ -166,7 +166,7 @@ impl Record {
             p.positions.len() as f64,
             p.states.len() as f64,
         ]);
-        for v in [&p.positions, &p.elastic, &p.viscous] {
+        for v in [&p.positions, &p.elastic, &p.viscous, &p.slip] {
             push3(out, v);
         }
         for s in &p.states {
@@ -199,6 +199,7 @@ impl Record {
             let positions = take3(data, &mut at, n);
             let elastic = take3(data, &mut at, n);
             let viscous = take3(data, &mut at, n);
+            let slip = take3(data, &mut at, n);
             let states = data[at..at + 6 * f]
                 .chunks_exact(6)
                 .map(|c| MaxwellState {
@@ -229,6 +230,7 @@ impl Record {
                     positions,
                     elastic,
                     viscous,
+                    slip,
                     states,
                     stats,
                 },
