@@ -39,7 +39,8 @@
 //!
 //! (★) is symmetric positive definite; it is solved per capsule by conjugate gradients with a
 //! block-Jacobi preconditioner (the node's own 3×3 block I/m_i + G K_ii), starting from the
-//! explicit move Δx = u Δt. At the paper's settings
+//! explicit move Δx = u Δt plus the slip of the previous step (the warm start: the slip changes
+//! by O(Δt) per step, so the iterations follow only its change). At the paper's settings
 //! (G = E_M ≈ 0.2 μ) m G λ_max(K) ≈ 1, so a handful of iterations reach 10⁻¹⁰; the default
 //! stop is a relative residual of 10⁻⁴ ([`TOLERANCE`]).
 
