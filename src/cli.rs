@@ -242,8 +242,22 @@ fn init_threads(threads: Option<usize>) -> Result<()> {
     Ok(())
 }
 
+/// The command line of this process (`std::env::args`).
 pub fn main() -> Result<()> {
-    let cli = Cli::parse();
+    main_from(std::env::args_os(), None)
+}
+
+/// The command line from an argument vector whose first item is the program name: what the
+/// `capsflow` command of the Python package runs, where this process is the Python
+/// interpreter. `exe` is the `capsflow` executable that `sweep` starts its points in (None:
+/// this process's own, as for the binary). Help, version and usage errors print and exit as
+/// for the binary.
+pub fn main_from<I, T>(args: I, exe: Option<PathBuf>) -> Result<()>
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    let cli = Cli::parse_from(args);
     if let Some(c) = crate::parallel::world() {
         let distributed = matches!(
             cli.command,
@@ -313,7 +327,10 @@ pub fn main() -> Result<()> {
         } => {
             let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
             let opts = crate::sweep::SweepOptions {
-                exe: std::env::current_exe().context("finding the capsflow executable")?,
+                exe: match exe {
+                    Some(exe) => exe,
+                    None => std::env::current_exe().context("finding the capsflow executable")?,
+                },
                 jobs,
                 threads: threads.unwrap_or((cores / jobs.max(1)).max(1)),
                 quiet,

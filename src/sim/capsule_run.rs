@@ -316,6 +316,26 @@ pub fn run_capsules_from(
     ck: Option<Checkpoint>,
     opts: &RunOptions,
 ) -> Result<Outcome> {
+    let (mut run, first) = start_capsules(l, dir, base, ck, opts)?;
+    let d = run.d.clone();
+    let t0 = std::time::Instant::now();
+    let outcome = driver::drive(&mut run, &d, dir, first, opts)?;
+    if outcome == Outcome::Finished {
+        finish_capsules(l, dir, &run, t0.elapsed().as_secs_f64(), opts.quiet)?;
+    }
+    Ok(outcome)
+}
+
+/// Everything [`run_capsules_from`] does before its loop: builds the system, and either
+/// prepares a fresh run's outputs or restores the checkpoint and reopens the outputs; returns
+/// the stepper and the first step to run. Also the start of [`crate::sim::session::Session`].
+pub(crate) fn start_capsules(
+    l: &Loaded,
+    dir: &Path,
+    base: &Path,
+    ck: Option<Checkpoint>,
+    opts: &RunOptions,
+) -> Result<(CapsuleRun, u64)> {
     let d = Derived::from_config(&l.config);
     crate::units::check_step_counts(&l.config, &d).map_err(anyhow::Error::msg)?;
     let config = config_text(l, ck.as_ref())?;
@@ -379,10 +399,10 @@ pub fn run_capsules_from(
             )
         }
     };
-    let mut run = CapsuleRun {
+    let run = CapsuleRun {
         sys,
-        d: &d,
-        limits: &l.config.stability,
+        d,
+        limits: l.config.stability,
         fluid_out,
         caps_csv,
         susp_csv,
@@ -397,27 +417,37 @@ pub fn run_capsules_from(
                 .to_string(),
         },
     };
-    let t0 = std::time::Instant::now();
-    let outcome = driver::drive(&mut run, &d, dir, first, opts)?;
-    if outcome == Outcome::Finished && is_root() {
-        let wall = t0.elapsed().as_secs_f64();
+    Ok((run, first))
+}
+
+/// What a finished run with capsules writes at its end (on rank 0): `summary.json` (with the
+/// run's wall time `wall` in seconds) and the fit.
+pub(crate) fn finish_capsules(
+    l: &Loaded,
+    dir: &Path,
+    run: &CapsuleRun,
+    wall: f64,
+    quiet: bool,
+) -> Result<()> {
+    if is_root() {
         write_summary(
             l,
-            &d,
+            &run.d,
             dir,
             run.sys.capsules.len(),
             run.sys.capsules.template(0).reference.volume0,
             wall,
         )?;
-        fit_run(dir, opts.quiet)?;
+        fit_run(dir, quiet)?;
     }
-    Ok(outcome)
+    Ok(())
 }
 
-struct CapsuleRun<'a> {
-    sys: Coupled,
-    d: &'a Derived,
-    limits: &'a stability::Limits,
+/// The [`driver::Stepper`] of a run with capsules: the coupled system and its outputs.
+pub(crate) struct CapsuleRun {
+    pub(crate) sys: Coupled,
+    pub(crate) d: Derived,
+    limits: stability::Limits,
     fluid_out: FluidOutput,
     caps_csv: CsvWriter,
     susp_csv: CsvWriter,
@@ -427,7 +457,7 @@ struct CapsuleRun<'a> {
     base: String,
 }
 
-impl driver::Stepper for CapsuleRun<'_> {
+impl driver::Stepper for CapsuleRun {
     fn initial(&mut self) -> Result<()> {
         // Forces and stats of the initial state for the first rows (the shape is at rest,
         // so this Maxwell step changes nothing: S_M = 0, ΔC = 0).
@@ -435,12 +465,12 @@ impl driver::Stepper for CapsuleRun<'_> {
         Ok(())
     }
     fn step(&mut self, step: u64) -> Result<()> {
-        Ok(self.sys.checked_step(When::of(self.d, step))?)
+        Ok(self.sys.checked_step(When::of(&self.d, step))?)
     }
     fn output(&mut self, step: u64) -> Result<String> {
         // Outputs and checks read every capsule (gathered on every rank of a distributed run).
         self.sys.replicate();
-        let scan = self.fluid_out.record(&*self.sys.fluid, self.d, step)?;
+        let scan = self.fluid_out.record(&*self.sys.fluid, &self.d, step)?;
         let shapes = self.sys.capsules.shapes();
         let stresslets: Vec<Stresslets> = shapes
             .iter()
@@ -449,18 +479,18 @@ impl driver::Stepper for CapsuleRun<'_> {
             .collect();
         write_capsule_rows(
             &self.sys,
-            self.d,
+            &self.d,
             step,
             &shapes,
             &stresslets,
             &mut self.caps_csv,
         )?;
-        let row = suspension::row(&self.sys, self.d, step, &shapes, &stresslets);
+        let row = suspension::row(&self.sys, &self.d, step, &shapes, &stresslets);
         self.susp_csv.row(&row)?;
         let (mean_d, mu_r) = (row[2], row[10]);
-        let at = When::of(self.d, step);
-        self.fluid_out.check(&scan, self.limits, at)?;
-        stability::check_capsules(&self.sys, self.limits, at)?;
+        let at = When::of(&self.d, step);
+        self.fluid_out.check(&scan, &self.limits, at)?;
+        stability::check_capsules(&self.sys, &self.limits, at)?;
         Ok(format!("<D> {mean_d:.4} mu_r {mu_r:.4}"))
     }
     fn snapshot(&mut self, step: u64) -> Result<()> {
@@ -487,7 +517,7 @@ impl driver::Stepper for CapsuleRun<'_> {
         };
         self.membrane_series
             .push(self.d.time_of(step), &format!("vtk/{name}"))?;
-        self.fluid_out.snapshot(&*self.sys.fluid, self.d, step)
+        self.fluid_out.snapshot(&*self.sys.fluid, &self.d, step)
     }
     fn diagnostic(&mut self, dir: &Path) -> Result<Vec<std::path::PathBuf>> {
         let fluid = crate::sim::write_fluid_vti(&*self.sys.fluid, &dir.join("fluid.vti"))?;

@@ -111,87 +111,183 @@ pub fn drive(
     first: u64,
     opts: &RunOptions,
 ) -> Result<Outcome> {
-    let root = crate::parallel::is_root();
-    if first == 0 && root {
-        // A fresh run into a used folder: checkpoints of an earlier run must not be resumed.
-        if let Ok(old) = checkpoint::list(&checkpoint_dir(dir)) {
-            for (_, p) in old {
-                std::fs::remove_file(&p)
-                    .with_context(|| format!("removing the old checkpoint {}", p.display()))?;
-            }
-        }
-        // Nor should the diagnostic of an earlier run that failed be taken for this one's.
-        let diag = diagnostic_dir(dir);
-        if diag.exists() {
-            std::fs::remove_dir_all(&diag)
-                .with_context(|| format!("removing the old {}", diag.display()))?;
-        }
+    let mut run = Loop::start(st, d, dir, first, opts)?;
+    if let Some(stopped) = run.advance(st, d, dir, d.steps, opts)? {
+        return Ok(stopped);
     }
-    let bar = progress_bar(d.steps, opts.quiet || !root);
-    bar.set_position(first.saturating_sub(1));
-    let t0 = std::time::Instant::now();
-    let mut log = BatchLog::new(
-        d,
-        first,
-        !opts.quiet && root && !std::io::IsTerminal::is_terminal(&std::io::stderr()),
-    );
-    let cells = st.cells() as f64;
-    let ck_every = d.checkpoint_every_steps;
-    for step in first..=d.steps {
-        let advanced = if step == 0 {
-            st.initial()
-        } else {
-            st.step(step)
-        };
-        advanced.map_err(|e| diagnose(st, dir, e))?;
-        // the plan's wall-time estimate, from the first steps' timing
-        if step == first + ESTIMATE_AFTER && step < d.steps && !opts.quiet && root {
-            let per = t0.elapsed().as_secs_f64() / (ESTIMATE_AFTER + 1) as f64;
-            eprintln!(
-                "estimate: {:.3} s per step, wall time about {} for the {} steps left",
-                per,
-                clock(per * (d.steps - step) as f64),
-                d.steps - step
-            );
-        }
-        if super::is_output(step, d.output_every_steps, d.steps) {
-            let msg = st.output(step).map_err(|e| diagnose(st, dir, e))?;
-            let el = t0.elapsed().as_secs_f64().max(1e-9);
-            let mlups = cells * (step + 1 - first) as f64 / el / 1e6;
-            bar.set_position(step);
-            log.progress(d, step, &msg);
-            bar.set_message(format!("{msg}  {mlups:.1} MLUPS"));
-        }
-        if d.vtk_every_steps > 0 && step.is_multiple_of(d.vtk_every_steps) {
-            st.snapshot(step)?;
-        }
-        // All ranks of a distributed run stop at the same step.
-        let signal = crate::parallel::agree_signal(pending_signal());
-        let stop = step < d.steps && (signal.is_some() || opts.stop_at == Some(step));
-        let scheduled = ck_every > 0 && (step.is_multiple_of(ck_every) || step == d.steps);
-        if stop || scheduled {
-            st.sync_outputs()?;
-            // Collective (the populations are gathered); rank 0 writes it.
-            let ck = st.checkpoint(step);
-            let path = if root {
-                ck.write(&checkpoint_dir(dir))
-                    .with_context(|| format!("writing the checkpoint of step {step}"))?
-            } else {
-                checkpoint_dir(dir)
-            };
-            if stop {
-                bar.finish_and_clear();
-                return Ok(Outcome::Stopped {
-                    step,
-                    signal,
-                    checkpoint: path,
-                });
-            }
-        }
-    }
-    bar.finish_and_clear();
-    log.finish(d);
+    run.finish(d);
     Ok(Outcome::Finished)
+}
+
+/// The state of [`drive`]'s loop between steps, so that a caller can advance a run a few
+/// steps at a time (the Python stepping API, `sim.step(n)`) through exactly the sequence of
+/// steps, outputs, snapshots and checkpoints that [`drive`] runs in one go.
+pub struct Loop {
+    bar: indicatif::ProgressBar,
+    t0: std::time::Instant,
+    log: BatchLog,
+    cells: f64,
+    first: u64,
+    next: u64,
+    message: String,
+}
+
+impl Loop {
+    /// Prepares steps `first..=d.steps`: a fresh run (`first` = 0) first removes the
+    /// checkpoints and diagnostic of an earlier run in `dir`.
+    pub fn start(
+        st: &dyn Stepper,
+        d: &Derived,
+        dir: &Path,
+        first: u64,
+        opts: &RunOptions,
+    ) -> Result<Self> {
+        let root = crate::parallel::is_root();
+        if first == 0 && root {
+            // A fresh run into a used folder: checkpoints of an earlier run must not be resumed.
+            if let Ok(old) = checkpoint::list(&checkpoint_dir(dir)) {
+                for (_, p) in old {
+                    std::fs::remove_file(&p)
+                        .with_context(|| format!("removing the old checkpoint {}", p.display()))?;
+                }
+            }
+            // Nor should the diagnostic of an earlier run that failed be taken for this one's.
+            let diag = diagnostic_dir(dir);
+            if diag.exists() {
+                std::fs::remove_dir_all(&diag)
+                    .with_context(|| format!("removing the old {}", diag.display()))?;
+            }
+        }
+        let bar = progress_bar(d.steps, opts.quiet || !root);
+        bar.set_position(first.saturating_sub(1));
+        let log = BatchLog::new(
+            d,
+            first,
+            !opts.quiet && root && !std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        );
+        Ok(Self {
+            bar,
+            t0: std::time::Instant::now(),
+            log,
+            cells: st.cells() as f64,
+            first,
+            next: first,
+            message: String::new(),
+        })
+    }
+
+    /// The step the next [`Loop::advance`] runs first (`d.steps + 1` when all are done).
+    pub fn next_step(&self) -> u64 {
+        self.next
+    }
+
+    /// The stepper's message of the latest output step (⟨D⟩, μ_r), empty before the first.
+    pub fn message(&self) -> &str {
+        &self.message
+    }
+
+    /// Runs the steps from [`Loop::next_step`] to `last` (at most `d.steps`), each with its
+    /// outputs, snapshot and checkpoint; returns the outcome when a signal or
+    /// `opts.stop_at` stopped the run early (with a checkpoint), else None.
+    pub fn advance(
+        &mut self,
+        st: &mut dyn Stepper,
+        d: &Derived,
+        dir: &Path,
+        last: u64,
+        opts: &RunOptions,
+    ) -> Result<Option<Outcome>> {
+        let root = crate::parallel::is_root();
+        let ck_every = d.checkpoint_every_steps;
+        let first = self.first;
+        while self.next <= last.min(d.steps) {
+            let step = self.next;
+            let advanced = if step == 0 {
+                st.initial()
+            } else {
+                st.step(step)
+            };
+            advanced.map_err(|e| diagnose(st, dir, e))?;
+            self.next = step + 1;
+            // the plan's wall-time estimate, from the first steps' timing
+            if step == first + ESTIMATE_AFTER && step < d.steps && !opts.quiet && root {
+                let per = self.t0.elapsed().as_secs_f64() / (ESTIMATE_AFTER + 1) as f64;
+                eprintln!(
+                    "estimate: {:.3} s per step, wall time about {} for the {} steps left",
+                    per,
+                    clock(per * (d.steps - step) as f64),
+                    d.steps - step
+                );
+            }
+            if super::is_output(step, d.output_every_steps, d.steps) {
+                let msg = st.output(step).map_err(|e| diagnose(st, dir, e))?;
+                let el = self.t0.elapsed().as_secs_f64().max(1e-9);
+                let mlups = self.cells * (step + 1 - first) as f64 / el / 1e6;
+                self.bar.set_position(step);
+                self.log.progress(d, step, &msg);
+                self.bar.set_message(format!("{msg}  {mlups:.1} MLUPS"));
+                self.message = msg;
+            }
+            if d.vtk_every_steps > 0 && step.is_multiple_of(d.vtk_every_steps) {
+                st.snapshot(step)?;
+            }
+            // All ranks of a distributed run stop at the same step.
+            let signal = crate::parallel::agree_signal(pending_signal());
+            let stop = step < d.steps && (signal.is_some() || opts.stop_at == Some(step));
+            let scheduled = ck_every > 0 && (step.is_multiple_of(ck_every) || step == d.steps);
+            if stop {
+                return self.stop(st, dir, signal).map(Some);
+            }
+            if scheduled {
+                write_checkpoint(st, dir, step)?;
+            }
+        }
+        Ok(None)
+    }
+
+    /// Stops the run after the step done last, as a signal would: syncs the outputs, writes a
+    /// checkpoint and returns [`Outcome::Stopped`] with `signal` (None: asked for, as with
+    /// `--stop-at-step`). Used by [`Loop::advance`] and by callers that notice an interrupt
+    /// of their own (Ctrl-C in a Python notebook).
+    pub fn stop(
+        &mut self,
+        st: &mut dyn Stepper,
+        dir: &Path,
+        signal: Option<i32>,
+    ) -> Result<Outcome> {
+        anyhow::ensure!(
+            self.next > 0,
+            "no step has been run yet: nothing to checkpoint"
+        );
+        let step = self.next - 1;
+        let path = write_checkpoint(st, dir, step)?;
+        self.bar.finish_and_clear();
+        Ok(Outcome::Stopped {
+            step,
+            signal,
+            checkpoint: path,
+        })
+    }
+
+    /// Ends a run whose steps are all done: clears the progress bar, prints the batch log's
+    /// last line.
+    pub fn finish(self, d: &Derived) {
+        self.bar.finish_and_clear();
+        self.log.finish(d);
+    }
+}
+
+/// Syncs the outputs and writes the checkpoint of `step` (collective: the populations are
+/// gathered; rank 0 writes it); returns its path (the checkpoint folder on other ranks).
+pub(crate) fn write_checkpoint(st: &mut dyn Stepper, dir: &Path, step: u64) -> Result<PathBuf> {
+    st.sync_outputs()?;
+    let ck = st.checkpoint(step);
+    if crate::parallel::is_root() {
+        ck.write(&checkpoint_dir(dir))
+            .with_context(|| format!("writing the checkpoint of step {step}"))
+    } else {
+        Ok(checkpoint_dir(dir))
+    }
 }
 
 /// Steps timed before the wall-time estimate is printed.

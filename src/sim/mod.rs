@@ -6,6 +6,7 @@ pub mod driver;
 pub mod fluid_run;
 pub mod outputs;
 pub mod plan;
+pub mod session;
 pub mod stability;
 pub mod suspension;
 
