@@ -267,6 +267,12 @@ pub struct Ibm {
     /// M⁻¹ u Δt − (1 − a) φ_v).
     #[serde(default = "default_self_mobility_tolerance")]
     pub self_mobility_tolerance: f64,
+    /// Correct every node move so that each capsule keeps its reference volume to second
+    /// order (off by default; [`crate::membrane::self_mobility::constrain_volume`]): the
+    /// immersed boundary leaks volume from squeezed capsules, which the penalty k_V only
+    /// slows.
+    #[serde(default)]
+    pub volume_constraint: bool,
 }
 
 impl Default for Ibm {
@@ -277,6 +283,7 @@ impl Default for Ibm {
             self_mobility_scale: DEFAULT_SELF_MOBILITY_SCALE,
             self_mobility_iterations: DEFAULT_SELF_MOBILITY_ITERATIONS,
             self_mobility_tolerance: DEFAULT_SELF_MOBILITY_TOLERANCE,
+            volume_constraint: false,
         }
     }
 }

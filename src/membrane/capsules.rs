@@ -405,6 +405,33 @@ impl Capsules {
             .unwrap_or(0)
     }
 
+    /// Corrects the node displacements `dx` of every capsule so that each keeps its
+    /// reference volume V0 ([`super::self_mobility::constrain_volume`]), in parallel over
+    /// capsules (each alone: independent of the number of threads). Returns the largest
+    /// relative volume error removed.
+    pub fn constrain_volumes(&self, dx: &mut [[f64; 3]]) -> f64 {
+        let offs = &self.node_offsets;
+        split_by(dx, offs)
+            .into_par_iter()
+            .enumerate()
+            .map_init(
+                || (Vec::new(), Vec::new()),
+                |(grad, moved), (c, d)| {
+                    let tpl = &self.templates[self.template_of[c]];
+                    super::self_mobility::constrain_volume(
+                        &tpl.mesh.faces,
+                        &self.positions[offs[c]..offs[c + 1]],
+                        tpl.reference.volume0,
+                        d,
+                        grad,
+                        moved,
+                    )
+                    .abs()
+                },
+            )
+            .reduce(|| 0.0, f64::max)
+    }
+
     /// Potential energy of capsule `c` at the current positions (no state change).
     pub fn energy(&self, c: usize) -> f64 {
         let tpl = &self.templates[self.template_of[c]];

@@ -358,6 +358,46 @@ pub fn remove_volume_slip(
     }
 }
 
+/// Corrects the displacements `dx` of one capsule so that the volume at x + Δx is `v0` to
+/// second order: one Newton step along the volume gradient g at the moved nodes,
+/// Δx ← Δx − ((V(x + Δx) − v0)/Σ g·g) g. The membrane is impermeable, but the interpolated
+/// velocity of the immersed boundary is not exactly divergence-free at a membrane that
+/// carries a pressure jump, so squeezed capsules leak volume at a steady rate that the
+/// penalty k_V only slows (in dense suspensions about 0.3 % per unit strain at the default
+/// k_V, docs/validation.md §6). The correction is normal to the membrane and as small as the
+/// leak of one step plus the error left by the last one; `ibm.volume_constraint` turns it on.
+/// `grad` and `moved` are scratch. Returns the relative volume error it removed.
+pub fn constrain_volume(
+    faces: &[[u32; 3]],
+    x: &[[f64; 3]],
+    v0: f64,
+    dx: &mut [[f64; 3]],
+    grad: &mut Vec<[f64; 3]>,
+    moved: &mut Vec<[f64; 3]>,
+) -> f64 {
+    moved.clear();
+    moved.extend(
+        x.iter()
+            .zip(dx.iter())
+            .map(|(p, d)| [p[0] + d[0], p[1] + d[1], p[2] + d[2]]),
+    );
+    let o = moved[0];
+    let v = super::volume::volume_about(moved, faces, o);
+    grad.clear();
+    grad.resize(x.len(), [0.0; 3]);
+    super::volume::add_volume_gradient(1.0, moved, faces, o, grad);
+    let den: f64 = grad.iter().flatten().map(|g| g * g).sum();
+    if den > 0.0 {
+        let k = (v - v0) / den;
+        for (d, g) in dx.iter_mut().zip(grad.iter()) {
+            for a in 0..3 {
+                d[a] -= k * g[a];
+            }
+        }
+    }
+    (v - v0) / v0
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -660,6 +700,57 @@ mod tests {
             .flat_map(|(a, b)| (0..3).map(move |k| (a[k] - b[k]).abs()))
             .fold(0.0f64, f64::max);
         assert!(d < 1e-8, "{d}");
+    }
+
+    /// [`constrain_volume`] is one Newton step on the volume: a move that changes the volume
+    /// by ε (1 % and 0.1 %) is brought back to the reference volume up to a remainder of
+    /// order ε² (measured 0.32 ε²; bound 0.5 ε²), and a move that keeps the volume (a rigid
+    /// translation) is left alone.
+    #[test]
+    fn the_volume_constraint_restores_the_volume() {
+        let (mesh, _, x) = deformed(3);
+        let n = x.len();
+        let (mut grad, mut moved) = (Vec::new(), Vec::new());
+        let v_of = |dx: &[[f64; 3]]| {
+            let y: Vec<[f64; 3]> = x
+                .iter()
+                .zip(dx)
+                .map(|(p, d)| std::array::from_fn(|a| p[a] + d[a]))
+                .collect();
+            crate::membrane::volume::volume_about(&y, &mesh.faces, y[0])
+        };
+        let v0 = v_of(&vec![[0.0; 3]; n]);
+        let c = x.iter().fold([0.0; 3], |s, p| {
+            std::array::from_fn(|a| s[a] + p[a] / n as f64)
+        });
+        let noise = random_field(n, 12);
+        for per_axis in [300.0, 3000.0] {
+            // a smooth expansion (ε ≈ 3/per_axis in volume) plus node noise
+            let mut dx: Vec<[f64; 3]> = x
+                .iter()
+                .zip(&noise)
+                .map(|(p, e)| {
+                    std::array::from_fn(|a| (p[a] - c[a]) / per_axis + 0.3 * e[a] / per_axis)
+                })
+                .collect();
+            let before = (v_of(&dx) - v0) / v0;
+            let removed = constrain_volume(&mesh.faces, &x, v0, &mut dx, &mut grad, &mut moved);
+            let after = (v_of(&dx) - v0) / v0;
+            assert!(before > 2.0 / per_axis && (removed - before).abs() < 1e-15);
+            assert!(
+                after.abs() < 0.5 * before * before,
+                "volume error {after} after the correction of {before}"
+            );
+        }
+        let t = vec![[0.3, -0.2, 0.1]; n];
+        let mut dt = t.clone();
+        constrain_volume(&mesh.faces, &x, v0, &mut dt, &mut grad, &mut moved);
+        let moved_by = dt
+            .iter()
+            .zip(&t)
+            .flat_map(|(a, b)| (0..3).map(move |k| (a[k] - b[k]).abs()))
+            .fold(0.0f64, f64::max);
+        assert!(moved_by < 1e-12, "{moved_by}");
     }
 
     /// After [`remove_volume_slip`] a random slip changes the volume only at second order:

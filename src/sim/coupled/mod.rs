@@ -68,6 +68,9 @@ pub struct State {
     /// semi-implicit move with `ibm.self_mobility_scale`'s default, as a run from a
     /// configuration gets it).
     pub viscous_move: ViscousMove,
+    /// Whether every move is corrected to keep each capsule's reference volume
+    /// (`ibm.volume_constraint`, [`crate::membrane::self_mobility::constrain_volume`]).
+    pub volume_constraint: bool,
     /// Scratch of the semi-implicit move: self-mobility and displacement of every node held.
     mobility: Vec<f64>,
     displacement: Vec<[f64; 3]>,
@@ -205,6 +208,7 @@ impl Coupled {
             contact_stats: ContactStats::default(),
             spread_buffers: ibm::SpreadBuffers::default(),
             viscous_move: crate::config::Ibm::default().viscous_move(),
+            volume_constraint: false,
             mobility: Vec::new(),
             displacement: Vec::new(),
             max_move_iterations: 0,
@@ -364,6 +368,9 @@ impl State {
                 self.max_move_iterations = self.max_move_iterations.max(it);
                 std::mem::swap(&mut self.velocities, &mut self.displacement);
             }
+        }
+        if self.volume_constraint {
+            self.capsules.constrain_volumes(&mut self.velocities);
         }
         self.capsules
             .positions_mut()
