@@ -177,6 +177,35 @@ fn elongated_capsules_give_positive_particle_stress() {
     );
 }
 
+/// `ibm.volume_constraint` on the dense case: every capsule keeps its reference volume to
+/// round-off (the default run of the test below drifts to about 0.3 %), and the contact still
+/// keeps the membranes apart.
+#[test]
+fn the_volume_constraint_holds_the_volumes_of_squeezed_capsules() {
+    let dir = tmpdir("susp", "dense_vc");
+    let out = run(
+        &dir,
+        "vc",
+        DENSE,
+        &[
+            "--set",
+            "capsule.capillary=1.0",
+            "--set",
+            "capsule.boussinesq=10",
+            "--set",
+            "run.duration=1.0",
+            "--set",
+            "ibm.volume_constraint=true",
+        ],
+    );
+    let c = csv(&out.join("suspension.csv"));
+    let vol = c["max_volume_error"].iter().copied().fold(0.0, f64::max);
+    let min_gap = c["min_gap"].iter().copied().fold(f64::INFINITY, f64::min);
+    eprintln!("dense φ = 0.25 with the volume constraint: max volume error {vol:.2e}, min gap {min_gap:.3}");
+    assert!(vol < 1e-9, "volume error {vol} with the constraint");
+    assert!(min_gap > 0.2, "membranes came within {min_gap}");
+}
+
 /// A φ = 0.25 fcc suspension of soft viscous capsules (Ca = 1, Bq = 10) sheared by 2 strain
 /// units, so that layers slide past each other and membranes meet: identical outputs with 1
 /// and 2 threads; the contact forces keep every pair of membranes apart, volumes hold, and
