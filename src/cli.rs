@@ -153,6 +153,8 @@ pub enum Command {
         /// Lattice size: N (a cube) or NX,NY,NZ.
         #[arg(long, default_value = "128", value_parser = parse_size)]
         size: [usize; 3],
+        /// Storage precision of the populations; with --membrane, the arithmetic of the face
+        /// kernel (`[capsule] force_precision`).
         #[arg(long, value_enum, default_value = "f64")]
         precision: Precision,
         /// Streaming pattern: the in-place AA pattern (the runs' default) or two lattices (pull).
@@ -418,13 +420,19 @@ where
         }
         Command::Bench {
             membrane: Some(n),
+            precision,
             steps,
             threads,
             json,
             ..
         } => {
             init_threads(threads)?;
-            let r = crate::membrane::bench::bench_membrane(n, 11, steps)?;
+            // with --membrane, --precision is the arithmetic of the face kernel
+            let fp = match precision {
+                Precision::F64 => crate::membrane::ForcePrecision::F64,
+                Precision::F32 => crate::membrane::ForcePrecision::F32,
+            };
+            let r = crate::membrane::bench::bench_membrane(n, 11, steps, fp)?;
             print_report(&r, json)?;
         }
         Command::Bench {

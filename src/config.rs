@@ -188,7 +188,16 @@ pub struct Capsule {
     /// Capsule centres; default one capsule at the box centre.
     #[serde(default)]
     pub centres: Vec<[f64; 3]>,
+    /// Arithmetic of the membrane face kernel: `"f64"` (the default) or `"f32"` (the same
+    /// per-face mathematics in f32 lanes, twice as many faces per instruction; nodal forces and
+    /// Maxwell states stay f64; forces within ~1e-6 of f64, docs/performance.md).
+    #[serde(default)]
+    pub force_precision: ForcePrecision,
 }
+
+/// Arithmetic of the membrane face kernel (defined with the force pass,
+/// [`crate::membrane::ForcePrecision`]).
+pub use crate::membrane::ForcePrecision;
 fn default_mesh() -> MeshSpec {
     MeshSpec::Icosphere(11)
 }
@@ -935,6 +944,28 @@ mod tests {
                 && e.contains("line 4")
                 && e.contains("`two-lattice`")
                 && e.contains("`aa`"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn force_precision_defaults_to_f64_accepts_f32_and_names_the_allowed_values() {
+        let caps = format!("{BASE}\n[capsule]\nradius = 2.0\ncapillary = 0.1\n");
+        let l = parse(&caps, "t.toml", &[]).unwrap();
+        let fp = |l: &Loaded| l.config.capsule.as_ref().unwrap().force_precision;
+        assert_eq!(fp(&l), ForcePrecision::F64);
+        let l = parse(&caps, "t.toml", &["capsule.force_precision=f32".into()]).unwrap();
+        assert_eq!(fp(&l), ForcePrecision::F32);
+        let bad = caps.replace(
+            "capillary = 0.1",
+            "capillary = 0.1\nforce_precision = \"f16\"",
+        );
+        let e = parse(&bad, "t.toml", &[]).unwrap_err().0;
+        assert!(
+            e.contains("capsule.force_precision")
+                && e.contains("line 15")
+                && e.contains("`f64`")
+                && e.contains("`f32`"),
             "{e}"
         );
     }

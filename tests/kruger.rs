@@ -7,10 +7,21 @@ use std::path::PathBuf;
 use std::process::Command;
 
 fn run(radius: f64, mesh: usize, law: &str, duration: f64) -> (f64, f64, f64, f64) {
+    run_with(radius, mesh, law, duration, "f64")
+}
+
+/// [`run`] with the membrane face kernel in `force_precision` (`"f64"` or `"f32"`).
+fn run_with(
+    radius: f64,
+    mesh: usize,
+    law: &str,
+    duration: f64,
+    force_precision: &str,
+) -> (f64, f64, f64, f64) {
     let n = (10.0 * radius).round() as usize;
     let nxy = (8.0 * radius).round() as usize;
     let dir = std::env::temp_dir().join(format!(
-        "capsflow-kruger-{law}-{radius}-{}",
+        "capsflow-kruger-{law}-{radius}-{force_precision}-{}",
         std::process::id()
     ));
     let _ = std::fs::remove_dir_all(&dir);
@@ -20,7 +31,7 @@ fn run(radius: f64, mesh: usize, law: &str, duration: f64) -> (f64, f64, f64, f6
         &cfg,
         format!(
             "[domain]\nsize = [{nxy}, {nxy}, {n}]\ntau = 1.0\n[flow]\nreynolds = 0.02\n[capsule]\nradius = {radius}\n\
-             mesh = {mesh}\nlaw = \"{law}\"\ncapillary = 0.01\n[run]\nduration = {duration}\noutput_every = 0.25\n"
+             mesh = {mesh}\nlaw = \"{law}\"\ncapillary = 0.01\nforce_precision = \"{force_precision}\"\n[run]\nduration = {duration}\noutput_every = 0.25\n"
         ),
     )
     .unwrap();
@@ -103,4 +114,24 @@ fn neo_hookean_capsule_matches_small_deformation_theory() {
         (theta - (std::f64::consts::FRAC_PI_4 - 6.06 * ca)).abs() < 0.02 * std::f64::consts::PI
     );
     assert!(vol.abs() < 1e-3);
+}
+
+/// The single-precision face kernel (`[capsule] force_precision = "f32"`) on the benchmark at
+/// R = 5 (the resolution of examples/kruger2011.toml, 120 t*): the steady D within 0.5 % of the
+/// f64 kernel's, θ within 0.1 % (issue 23, item 3). About two minutes on two cores.
+#[test]
+#[ignore = "minutes: the f32 face kernel against f64 on the small-deformation benchmark"]
+fn f32_face_kernel_matches_f64_on_small_deformation_benchmark() {
+    let (d64, t64, _, s64) = run_with(5.0, 8, "skalak", 120.0, "f64");
+    let (d32, t32, vol, s32) = run_with(5.0, 8, "skalak", 120.0, "f32");
+    let (dd, dt) = (d32 / d64 - 1.0, t32 / t64 - 1.0);
+    eprintln!(
+        "R = 5: D f64 {d64:.6}, f32 {d32:.6} ({:+.4} %); θ f64 {t64:.6}, f32 {t32:.6} ({:+.4} %); \
+         f32 volume error {vol:.1e}; {s64:.0} s and {s32:.0} s",
+        100.0 * dd,
+        100.0 * dt
+    );
+    assert!(dd.abs() < 5e-3, "D differs by {:.3} %", 100.0 * dd);
+    assert!(dt.abs() < 1e-3, "θ differs by {:.3} %", 100.0 * dt);
+    assert!(vol.abs() < 1e-3, "volume error {vol}");
 }

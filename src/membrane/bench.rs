@@ -5,6 +5,7 @@
 
 use super::capsules::{Capsules, MembraneError, MembraneParams};
 use super::mesh::Mesh;
+use super::params::ForcePrecision;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
@@ -21,6 +22,9 @@ pub struct MembraneBench {
     pub steps: usize,
     /// Threads of the rayon pool it ran on.
     pub threads: usize,
+    /// Arithmetic of the face kernel.
+    #[serde(default)]
+    pub force_precision: ForcePrecision,
     /// Force pass: nanoseconds per face per step (wall clock, median over the steps, which is
     /// robust against other processes stealing the cores now and then).
     pub force_ns_per_face: f64,
@@ -36,11 +40,12 @@ impl std::fmt::Display for MembraneBench {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "membrane bench: {} capsules x {} faces, {} steps, {} threads: forces {:.2} ns/face ({:.3} ms/step), shape {:.2} ns/face ({:.3} ms/step)",
+            "membrane bench: {} capsules x {} faces, {} steps, {} threads, {:?} face kernel: forces {:.2} ns/face ({:.3} ms/step), shape {:.2} ns/face ({:.3} ms/step)",
             self.capsules,
             self.faces_per_capsule,
             self.steps,
             self.threads,
+            self.force_precision,
             self.force_ns_per_face,
             self.force_ms_per_step,
             self.shape_ns_per_face,
@@ -50,18 +55,21 @@ impl std::fmt::Display for MembraneBench {
 }
 
 /// Times `steps` full membrane force passes (Skalak C = 1, Maxwell viscosity, volume penalty)
-/// and shape analyses of `capsules` deformed capsules; the nodes move a little between steps
-/// (outside the timed region) so that the viscous branch does real work.
+/// with the face kernel in `precision`, and shape analyses, of `capsules` deformed capsules;
+/// the nodes move a little between steps (outside the timed region) so that the viscous branch
+/// does real work.
 pub fn bench_membrane(
     capsules: usize,
     subdivisions: usize,
     steps: usize,
+    precision: ForcePrecision,
 ) -> Result<MembraneBench, MembraneError> {
     let r = 8.0;
     let params = MembraneParams {
         mu_m: 0.5,
         e_m: Some(0.05),
         k_v: 0.01,
+        force_precision: precision,
         ..MembraneParams::skalak(0.005, 0.005)
     };
     let mut caps = Capsules::new(params)?;
@@ -122,6 +130,7 @@ pub fn bench_membrane(
         nodes_per_capsule: caps.template(t).mesh.vertices.len(),
         steps,
         threads: rayon::current_num_threads(),
+        force_precision: precision,
         force_ns_per_face: t_force / faces * 1e9,
         force_ms_per_step: t_force * 1e3,
         shape_ns_per_face: t_shape / faces * 1e9,
@@ -136,14 +145,17 @@ mod tests {
     #[test]
     #[ignore]
     fn membrane_bench_full() {
-        let b = super::bench_membrane(400, 11, 30).unwrap();
+        let b = super::bench_membrane(400, 11, 30, super::ForcePrecision::F64).unwrap();
         println!("{b}");
     }
 
     #[test]
     fn membrane_bench_runs_small() {
-        let b = super::bench_membrane(3, 2, 2).unwrap();
-        assert_eq!(b.faces_per_capsule, 80);
-        assert!(b.force_ns_per_face > 0.0 && b.shape_ns_per_face > 0.0);
+        for p in [super::ForcePrecision::F64, super::ForcePrecision::F32] {
+            let b = super::bench_membrane(3, 2, 2, p).unwrap();
+            assert_eq!(b.faces_per_capsule, 80);
+            assert_eq!(b.force_precision, p);
+            assert!(b.force_ns_per_face > 0.0 && b.shape_ns_per_face > 0.0);
+        }
     }
 }

@@ -8,11 +8,11 @@ use super::bending::{add_bending_forces, bending_energy};
 use super::law::{
     cauchy_green, deformation_gradient, pk1, pk1_to_nodal_forces, ElasticLaw, Law, LawResponse,
 };
-use super::maxwell_viscosity::{maxwell_update, MaxwellLanes, MaxwellState};
+use super::maxwell_viscosity::{maxwell_increment, MaxwellLanes, MaxwellState};
 use super::mesh::corners;
-use super::params::Model;
+use super::params::{ForcePrecision, Model};
 use super::reference::{FaceRef, Reference};
-use super::tensor::{cross, sub3, Lanes, Mat32, Real, Sym2, LANES};
+use super::tensor::{cross, sub3, Lanes, Lanes32, Mat32, Real, Sym2, LANES, LANES32};
 use super::volume::{add_area_forces, volume_about};
 use serde::{Deserialize, Serialize};
 
@@ -89,8 +89,10 @@ struct FaceOut<T> {
     phi_e: [[T; 3]; 3],
     /// Viscous nodal forces.
     phi_v: [[T; 3]; 3],
-    /// New Maxwell stress.
+    /// New Maxwell stress a·S_M + ΔS_M.
     s_m: Sym2<T>,
+    /// The step's increment ΔS_M of the Maxwell stress ([`maxwell_increment`]).
+    s_inc: Sym2<T>,
     /// Current C (the next step's C_prev).
     c: Sym2<T>,
 }
@@ -122,7 +124,9 @@ fn face_kernel<T: Real, const VISC: bool, const VOL: bool>(
     out.phi_e = pk1_to_nodal_forces(&pk1(&fg, resp.s), r);
     out.c = c;
     if VISC {
-        out.s_m = maxwell_update(gain, decay, s_m, c_prev, c);
+        // = maxwell_update(gain, decay, s_m, c_prev, c), bit for bit, keeping the increment
+        out.s_inc = maxwell_increment(gain, c_prev, c);
+        out.s_m = s_m.scale(decay) + out.s_inc;
         out.phi_v = pk1_to_nodal_forces(&pk1(&fg, out.s_m), r);
     } else {
         out.s_m = s_m;
@@ -148,6 +152,7 @@ impl<T: Real> FaceOut<T> {
             phi_e: [[z; 3]; 3],
             phi_v: [[z; 3]; 3],
             s_m: Sym2::new(z, z, z),
+            s_inc: Sym2::new(z, z, z),
             c: Sym2::new(z, z, z),
         }
     }
@@ -201,6 +206,12 @@ impl LaneIndex for Lanes {
     #[inline(always)]
     fn at(&self, l: usize) -> f64 {
         self.0[l]
+    }
+}
+impl LaneIndex for Lanes32 {
+    #[inline(always)]
+    fn at(&self, l: usize) -> f64 {
+        f64::from(self.0[l])
     }
 }
 
@@ -313,13 +324,177 @@ fn capsule_pass<L: ElasticLaw + ?Sized, const VISC: bool, const VOL: bool>(
     }
 }
 
-/// [`capsule_pass`] with the viscous and volume terms compiled in only where they act.
+/// The f32 lanes of the `LANES` f64 lanes of `a` (lanes 0..8) and of `b` (lanes 8..16).
+#[inline(always)]
+fn join32(a: &Lanes, b: &Lanes) -> Lanes32 {
+    Lanes32::from_fn(|l| if l < LANES { a.0[l] } else { b.0[l - LANES] } as f32)
+}
+
+/// [`join32`] of the three components of two f64 tensors.
+#[inline(always)]
+fn join_sym32(a: &Sym2<Lanes>, b: &Sym2<Lanes>) -> Sym2<Lanes32> {
+    Sym2::new(
+        join32(&a.xx, &b.xx),
+        join32(&a.xy, &b.xy),
+        join32(&a.yy, &b.yy),
+    )
+}
+
+/// Lanes `half·LANES ..` of an f32 lane vector as f64 lanes.
+#[inline(always)]
+fn half64(v: &Lanes32, half: usize) -> Lanes {
+    Lanes::from_fn(|l| f64::from(v.0[half * LANES + l]))
+}
+
+/// The single-precision twin of [`capsule_pass`] (`force_precision = "f32"`): the same
+/// [`face_kernel`] on [`Lanes32`], `LANES32` faces (two Maxwell blocks) at a time.
+///
+/// What is f32 and what is not, and why:
+/// * The corners enter relative to the face's own first corner, x_k − x_0, formed in f64 and
+///   then rounded: the edge vectors keep f32's relative precision (~6e-8) whatever the absolute
+///   position (at |x| ≈ 128 the rounding of x itself would cost ~1e-5 of a unit edge). F is
+///   translation-invariant (Σ_i ∇₀N_i = 0), so only the volume term needs the capsule origin o,
+///   passed as o − x_0 per face.
+/// * Nodal forces, the energy and area sums and the Maxwell states stay f64: the scatter adds
+///   each face's f32 forces into f64 nodal sums in face order (as in f64), and the state is
+///   advanced as a·S_M (f64) + ΔS_M, with only the step's increment ΔS_M from f32. The state's
+///   memory over t_M/Δt steps therefore gathers no f32 rounding; C_prev holds the f32 C exactly.
+#[inline(always)]
+fn capsule_pass32<L: ElasticLaw + ?Sized, const VISC: bool, const VOL: bool>(
+    law: &L,
+    p: Pass,
+) -> CapsuleStats {
+    let Pass {
+        model,
+        reference,
+        faces,
+        x,
+        states,
+        dt,
+        elastic,
+        viscous,
+    } = p;
+    elastic.iter_mut().for_each(|v| *v = [0.0; 3]);
+    viscous.iter_mut().for_each(|v| *v = [0.0; 3]);
+    let visc = model.viscosity;
+    let (decay, gain) = (visc.decay(dt), visc.gain(dt));
+    let o = x.first().copied().unwrap_or([0.0; 3]);
+    let volume = volume_about(x, faces, o);
+    let v0 = reference.volume0;
+    let vcoef = -model.k_v * (volume - v0) / v0;
+    let mut acc = Accum {
+        elastic,
+        viscous,
+        w: 0.0,
+        area: 0.0,
+    };
+    let n = faces.len();
+    let mut out = FaceOut::<Lanes32>::zero();
+    let pre = reference.lanes32.len() == n / LANES32;
+    let decay_l = Lanes::splat(decay);
+    for (j, st) in states.chunks_mut(LANES32 / LANES).enumerate() {
+        let base = j * LANES32;
+        let m = LANES32.min(n - base);
+        // padding lanes repeat the last face; they are neither scattered nor stored
+        let fs: [[u32; 3]; LANES32] = std::array::from_fn(|l| faces[(base + l).min(n - 1)]);
+        let a0: [f64; LANES32] = std::array::from_fn(|l| reference.faces[(base + l).min(n - 1)].a0);
+        let r = if pre && m == LANES32 {
+            reference.lanes32[j]
+        } else {
+            FaceRef::gather32(&std::array::from_fn(|l| {
+                reference.faces[(base + l).min(n - 1)]
+            }))
+        };
+        // Corners relative to the first one, and the capsule origin relative to it, written
+        // lane by lane (a temporary array of all corners, as the f64 pass builds, costs a
+        // store-forwarding stall per face here).
+        let mut xl = [[Lanes32::splat(0.0); 3]; 3];
+        let mut o_l = [Lanes32::splat(0.0); 3];
+        for (l, f) in fs.iter().enumerate() {
+            let [p0, p1, p2] = corners(x, f);
+            for d in 0..3 {
+                xl[1][d].0[l] = (p1[d] - p0[d]) as f32;
+                xl[2][d].0[l] = (p2[d] - p0[d]) as f32;
+                o_l[d].0[l] = (o[d] - p0[d]) as f32;
+            }
+        }
+        let (s_m, c_prev) = match &*st {
+            [a, b] => (join_sym32(&a.s_m, &b.s_m), join_sym32(&a.c_prev, &b.c_prev)),
+            [a] => (join_sym32(&a.s_m, &a.s_m), join_sym32(&a.c_prev, &a.c_prev)),
+            _ => unreachable!("chunks of one or two blocks"),
+        };
+        face_kernel::<Lanes32, VISC, VOL>(
+            &mut out,
+            |c| law.response_lanes32(c),
+            &r,
+            &xl,
+            o_l,
+            Lanes32::splat(vcoef),
+            s_m,
+            c_prev,
+            Lanes32::splat(gain),
+            Lanes32::splat(decay),
+        );
+        for (h, sb) in st.iter_mut().enumerate() {
+            if VISC {
+                let inc = Sym2::new(
+                    half64(&out.s_inc.xx, h),
+                    half64(&out.s_inc.xy, h),
+                    half64(&out.s_inc.yy, h),
+                );
+                sb.s_m = sb.s_m.scale(decay_l) + inc;
+            }
+            sb.c_prev = Sym2::new(
+                half64(&out.c.xx, h),
+                half64(&out.c.xy, h),
+                half64(&out.c.yy, h),
+            );
+        }
+        for l in 0..m {
+            acc.add::<Lanes32, VISC>(&fs[l], a0[l], &out, l);
+        }
+    }
+    let Accum {
+        elastic, w, area, ..
+    } = acc;
+    let volume_energy = if VOL {
+        model.k_v * (volume - v0) * (volume - v0) / (2.0 * v0)
+    } else {
+        0.0
+    };
+    let area_energy = if model.k_area != 0.0 {
+        add_area_forces(model.k_area, reference.area0, x, faces, elastic).1
+    } else {
+        0.0
+    };
+    let bending_energy = if model.k_b != 0.0 {
+        add_bending_forces(model.k_b, &reference.hinges, x, elastic)
+    } else {
+        0.0
+    };
+    CapsuleStats {
+        volume,
+        area,
+        elastic_energy: w,
+        volume_energy,
+        area_energy,
+        bending_energy,
+    }
+}
+
+/// [`capsule_pass`] (or [`capsule_pass32`] for `force_precision = "f32"`) with the viscous and
+/// volume terms compiled in only where they act.
 fn capsule_pass_dispatch<L: ElasticLaw + ?Sized>(law: &L, p: Pass) -> CapsuleStats {
-    match (p.model.viscosity.is_active(), p.model.k_v != 0.0) {
-        (true, true) => capsule_pass::<L, true, true>(law, p),
-        (true, false) => capsule_pass::<L, true, false>(law, p),
-        (false, true) => capsule_pass::<L, false, true>(law, p),
-        (false, false) => capsule_pass::<L, false, false>(law, p),
+    let (visc, vol) = (p.model.viscosity.is_active(), p.model.k_v != 0.0);
+    match (p.model.precision, visc, vol) {
+        (ForcePrecision::F64, true, true) => capsule_pass::<L, true, true>(law, p),
+        (ForcePrecision::F64, true, false) => capsule_pass::<L, true, false>(law, p),
+        (ForcePrecision::F64, false, true) => capsule_pass::<L, false, true>(law, p),
+        (ForcePrecision::F64, false, false) => capsule_pass::<L, false, false>(law, p),
+        (ForcePrecision::F32, true, true) => capsule_pass32::<L, true, true>(law, p),
+        (ForcePrecision::F32, true, false) => capsule_pass32::<L, true, false>(law, p),
+        (ForcePrecision::F32, false, true) => capsule_pass32::<L, false, true>(law, p),
+        (ForcePrecision::F32, false, false) => capsule_pass32::<L, false, false>(law, p),
     }
 }
 
@@ -426,4 +601,207 @@ pub fn capsule_face_fields(
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    //! The single-precision face kernel against the f64 one and against finite differences of
+    //! the (f64) energy. The bounds are f32's round-off carried through the kernel: the edge
+    //! vectors and ∇₀N carry ~6e-8 relative, C − 1 of a strain ε loses a factor 1/ε of it to
+    //! cancellation, and a nodal force, the sum of its faces' forces, partly cancels too. The
+    //! measured errors (printed with `--nocapture`) are ~1e-6 of the largest force at ε ≈ 0.1
+    //! and grow as 1/ε; the asserts leave a factor of 3–5 above them.
+    use super::*;
+    use crate::membrane::maxwell_viscosity::{from_lanes, to_lanes};
+    use crate::membrane::mesh::Mesh;
+    use crate::membrane::params::{LawKind, MembraneParams};
+
+    type V3 = [f64; 3];
+
+    /// An icosphere of radius `r` about `centre`, stretched by (1 + 0.15 s, 1 − 0.05 s,
+    /// 1 − 0.1 s) and sheared by `shear` (x += shear·z) about its centre, with a deterministic
+    /// ripple of 2 s % of r per node: strains of order 0.1 s.
+    fn deformed(m: &Mesh, centre: V3, r: f64, s: f64, shear: f64) -> Vec<V3> {
+        m.vertices
+            .iter()
+            .enumerate()
+            .map(|(i, v)| {
+                let p = sub3(*v, centre);
+                let rip = 0.02 * s * r * ((i as f64) * 1.7).sin();
+                let q = [
+                    (1.0 + 0.15 * s) * p[0] + shear * p[2] + rip,
+                    (1.0 - 0.05 * s) * p[1] - 0.5 * rip,
+                    (1.0 - 0.1 * s) * p[2] + 0.3 * rip,
+                ];
+                [q[0] + centre[0], q[1] + centre[1], q[2] + centre[2]]
+            })
+            .collect()
+    }
+
+    fn params(law: LawKind, precision: ForcePrecision) -> MembraneParams {
+        let base = match law {
+            LawKind::Skalak => MembraneParams::skalak(0.005, 0.01),
+            LawKind::NeoHookean => MembraneParams::neo_hookean(0.005),
+        };
+        MembraneParams {
+            mu_m: 0.5,
+            e_m: Some(0.05),
+            k_v: 0.02,
+            force_precision: precision,
+            ..base
+        }
+    }
+
+    /// Elastic and viscous forces, stats and Maxwell states after one pass per position set in
+    /// `steps` (the viscous branch from rest at the reference).
+    fn run(
+        p: &MembraneParams,
+        m: &Mesh,
+        reference: &Reference,
+        steps: &[Vec<V3>],
+    ) -> (Vec<V3>, Vec<V3>, CapsuleStats, Vec<MaxwellState>) {
+        let model = Model::new(p);
+        let nf = m.faces.len();
+        let mut st = to_lanes(&vec![MaxwellState::at_rest(Sym2::IDENTITY); nf]);
+        let n = m.vertices.len();
+        let (mut e, mut v) = (vec![[0.0; 3]; n], vec![[0.0; 3]; n]);
+        let mut stats = CapsuleStats::default();
+        for x in steps {
+            stats = capsule_forces(&model, reference, &m.faces, x, &mut st, 1.0, &mut e, &mut v);
+        }
+        (e, v, stats, from_lanes(&st, nf))
+    }
+
+    fn max_abs(f: &[V3]) -> f64 {
+        f.iter().flatten().fold(0.0, |a, v| a.max(v.abs()))
+    }
+
+    /// max_i |a_i − b_i| / max_i |b_i|.
+    fn rel_err(a: &[V3], b: &[V3]) -> f64 {
+        let d = a
+            .iter()
+            .flatten()
+            .zip(b.iter().flatten())
+            .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+        d / max_abs(b)
+    }
+
+    /// The f32 kernel against the f64 one on a 980-face capsule (an odd number of Maxwell
+    /// blocks and a padded last block) far from the origin, both laws, elastic + Maxwell +
+    /// volume over three steps of motion, at strains of ~0.1 and ~0.01 (scale s = 1, 0.1):
+    /// forces within 3e-6/s of the largest force, the stored Maxwell stress within 3e-6/s of
+    /// its largest component, energy and area within 1e-6/s (measured: 8e-7, 5e-7, 6e-7, 9e-8
+    /// at s = 1; 4e-6, 3e-6, 6e-6, 5e-7 at s = 0.1, the 1/ε of the cancellation in C − 1), and
+    /// the volume bitwise (it is computed in f64).
+    #[test]
+    fn membrane_f32_forces_match_f64() {
+        let (r, centre) = (8.0, [120.3, 97.1, 64.7]);
+        let m = Mesh::icosphere(7, r, centre).unwrap();
+        let reference = Reference::new(&m.vertices, &m.faces);
+        for (law, strain) in [
+            (LawKind::Skalak, 1.0),
+            (LawKind::NeoHookean, 1.0),
+            (LawKind::Skalak, 0.1),
+        ] {
+            let steps: Vec<Vec<V3>> = [0.0, 0.002, 0.004]
+                .iter()
+                .map(|&s| deformed(&m, centre, r, strain, (0.1 + s) * strain))
+                .collect();
+            let p64 = params(law, ForcePrecision::F64);
+            let p32 = params(law, ForcePrecision::F32);
+            let (e64, v64, s64, m64) = run(&p64, &m, &reference, &steps);
+            let (e32, v32, s32, m32) = run(&p32, &m, &reference, &steps);
+            let (ee, ev) = (rel_err(&e32, &e64), rel_err(&v32, &v64));
+            let sm =
+                |s: &[MaxwellState]| -> Vec<V3> { s.iter().map(|s| s.s_m.to_array()).collect() };
+            let es = rel_err(&sm(&m32), &sm(&m64));
+            let ew = (s32.elastic_energy / s64.elastic_energy - 1.0).abs();
+            let ea = (s32.area / s64.area - 1.0).abs();
+            eprintln!(
+                "{law:?}, strain scale {strain}: elastic {ee:.2e}, viscous {ev:.2e}, S_M {es:.2e}, energy {ew:.2e}, area {ea:.2e}"
+            );
+            assert!(
+                max_abs(&v64) > 1e-3 * max_abs(&e64),
+                "viscous forces too small to test"
+            );
+            let (bound, bound_sum) = (3e-6 / strain, 1e-6 / strain);
+            assert!(
+                ee < bound && ev < bound && es < bound,
+                "{law:?}, {strain}: {ee:e} {ev:e} {es:e}"
+            );
+            assert!(
+                ew < bound_sum && ea < bound_sum,
+                "{law:?}, {strain}: energy {ew:e}, area {ea:e}"
+            );
+            assert_eq!(s32.volume, s64.volume);
+        }
+    }
+
+    /// The f32 elastic forces are −∂W/∂x of the f64 energy (central differences, every
+    /// component of every node, with the volume term), within 3e-6 of the largest force
+    /// (measured 6e-7 and 7e-7; the f64 kernel meets 1e-6 in tests/membrane.rs, and the
+    /// differences' own error is ~1e-9 here).
+    #[test]
+    fn membrane_f32_forces_match_finite_differences() {
+        let (r, centre) = (2.0, [100.0, -60.0, 40.0]);
+        let m = Mesh::icosphere(3, r, centre).unwrap();
+        let reference = Reference::new(&m.vertices, &m.faces);
+        let x = deformed(&m, centre, r, 1.0, 0.1);
+        for law in [LawKind::Skalak, LawKind::NeoHookean] {
+            let p = MembraneParams {
+                mu_m: 0.0,
+                e_m: None,
+                ..params(law, ForcePrecision::F32)
+            };
+            let model = Model::new(&p);
+            let (f, _, _, _) = run(&p, &m, &reference, std::slice::from_ref(&x));
+            let fmax = max_abs(&f);
+            let h = 1e-5;
+            let mut y = x.clone();
+            let mut worst: f64 = 0.0;
+            for i in 0..x.len() {
+                for d in 0..3 {
+                    y[i][d] = x[i][d] + h;
+                    let ep = capsule_energy(&model, &reference, &m.faces, &y);
+                    y[i][d] = x[i][d] - h;
+                    let em = capsule_energy(&model, &reference, &m.faces, &y);
+                    y[i][d] = x[i][d];
+                    worst = worst.max((-(ep - em) / (2.0 * h) - f[i][d]).abs() / fmax);
+                }
+            }
+            eprintln!("{law:?}: f32 forces against finite differences {worst:.2e}");
+            assert!(worst < 3e-6, "{law:?}: relative error {worst:e}");
+        }
+    }
+
+    /// The f32 kernel takes corners relative to each face's first corner, so moving the
+    /// capsule from the origin to (128, 128, 128) does not cost digits: the error against f64
+    /// stays within 2× (and 3e-6) of that at the origin (measured: 7.4e-7 at both). Absolute coordinates rounded to f32
+    /// would add ~1e-5 of a unit edge, ×1/ε through C − 1.
+    #[test]
+    fn membrane_f32_forces_do_not_depend_on_position() {
+        let r = 8.0;
+        let mut errs = Vec::new();
+        for centre in [[0.0; 3], [128.0; 3]] {
+            let m = Mesh::icosphere(7, r, centre).unwrap();
+            let reference = Reference::new(&m.vertices, &m.faces);
+            let x = vec![deformed(&m, centre, r, 1.0, 0.1)];
+            let p = |fp| MembraneParams {
+                mu_m: 0.0,
+                e_m: None,
+                ..params(LawKind::Skalak, fp)
+            };
+            let (e64, ..) = run(&p(ForcePrecision::F64), &m, &reference, &x);
+            let (e32, ..) = run(&p(ForcePrecision::F32), &m, &reference, &x);
+            errs.push(rel_err(&e32, &e64));
+        }
+        eprintln!(
+            "f32 error at the origin {:.2e}, at 128 {:.2e}",
+            errs[0], errs[1]
+        );
+        assert!(
+            errs[1] < 2.0 * errs[0].max(1e-7) && errs[1] < 3e-6,
+            "{errs:?}"
+        );
+    }
 }

@@ -19,7 +19,7 @@
 //! same routine [`pk1_to_nodal_forces`] serves every stress, elastic or viscous.
 
 use super::reference::FaceRef;
-use super::tensor::{gram, mat32_mul_sym, Lanes, Mat32, Real, Sym2};
+use super::tensor::{gram, mat32_mul_sym, Lanes, Lanes32, Mat32, Real, Sym2, LANES32};
 
 /// Energy density and stress returned by an [`ElasticLaw`] (per face, or per lane).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -48,6 +48,27 @@ pub trait ElasticLaw: Send + Sync {
         }
     }
 
+    /// The same for `LANES32` faces in f32 (the single-precision force pass). The default
+    /// evaluates [`ElasticLaw::response`] in f64 lane by lane and rounds the result; the
+    /// built-in laws override it with their formulas on [`Lanes32`].
+    fn response_lanes32(&self, c: Sym2<Lanes32>) -> LawResponse<Lanes32> {
+        let r: [LawResponse; LANES32] = std::array::from_fn(|l| {
+            self.response(Sym2::new(
+                f64::from(c.xx.0[l]),
+                f64::from(c.xy.0[l]),
+                f64::from(c.yy.0[l]),
+            ))
+        });
+        LawResponse {
+            w: Lanes32::from_fn(|l| r[l].w as f32),
+            s: Sym2::new(
+                Lanes32::from_fn(|l| r[l].s.xx as f32),
+                Lanes32::from_fn(|l| r[l].s.xy as f32),
+                Lanes32::from_fn(|l| r[l].s.yy as f32),
+            ),
+        }
+    }
+
     /// Energy density only (default: from [`ElasticLaw::response`]).
     fn energy_density(&self, c: Sym2) -> f64 {
         self.response(c).w
@@ -57,8 +78,9 @@ pub trait ElasticLaw: Send + Sync {
     fn name(&self) -> &'static str;
 }
 
-/// A law written once, generically over one face (`f64`) or `LANES` faces ([`Lanes`]): it is
-/// an [`ElasticLaw`] whose two paths are that one formula, so they agree bitwise per lane.
+/// A law written once, generically over one face (`f64`) or `LANES` faces ([`Lanes`], and
+/// [`Lanes32`] in f32): it is an [`ElasticLaw`] whose paths are that one formula, so the two
+/// f64 paths agree bitwise per lane.
 pub trait GenericLaw: Send + Sync {
     /// Short name for logs and outputs ([`ElasticLaw::name`]).
     const NAME: &'static str;
@@ -73,6 +95,10 @@ impl<L: GenericLaw> ElasticLaw for L {
     }
     #[inline(always)]
     fn response_lanes(&self, c: Sym2<Lanes>) -> LawResponse<Lanes> {
+        self.eval(c)
+    }
+    #[inline(always)]
+    fn response_lanes32(&self, c: Sym2<Lanes32>) -> LawResponse<Lanes32> {
         self.eval(c)
     }
     fn name(&self) -> &'static str {
@@ -101,14 +127,22 @@ pub fn pk2_from_invariant_derivatives<T: Real>(c: Sym2<T>, w1: T, w2: T) -> Sym2
 /// Deformation gradient F = Σ_i x_i ⊗ ∇₀N_i of a face with current corners `x`.
 #[inline(always)]
 pub fn deformation_gradient<T: Real>(x: &[[T; 3]; 3], r: &FaceRef<T>) -> Mat32<T> {
+    [
+        deformation_row(x, r, 0),
+        deformation_row(x, r, 1),
+        deformation_row(x, r, 2),
+    ]
+}
+
+/// Row `a` of [`deformation_gradient`] (a function, not a closure, so that it is always
+/// inlined: LLVM left the closure out of line on f32 lanes).
+#[inline(always)]
+fn deformation_row<T: Real>(x: &[[T; 3]; 3], r: &FaceRef<T>, a: usize) -> [T; 2] {
     let g = &r.grad;
-    let row = |a: usize| {
-        [
-            x[0][a] * g[0][0] + x[1][a] * g[1][0] + x[2][a] * g[2][0],
-            x[0][a] * g[0][1] + x[1][a] * g[1][1] + x[2][a] * g[2][1],
-        ]
-    };
-    [row(0), row(1), row(2)]
+    [
+        x[0][a] * g[0][0] + x[1][a] * g[1][0] + x[2][a] * g[2][0],
+        x[0][a] * g[0][1] + x[1][a] * g[1][1] + x[2][a] * g[2][1],
+    ]
 }
 
 /// Right Cauchy–Green tensor C = FᵀF.
@@ -130,16 +164,29 @@ pub fn pk1<T: Real>(f: &Mat32<T>, s: Sym2<T>) -> Mat32<T> {
 pub fn pk1_to_nodal_forces<T: Real>(p: &Mat32<T>, r: &FaceRef<T>) -> [[T; 3]; 3] {
     let [_, g1, g2] = r.grad;
     let m = -r.a0;
-    let f1 = |a: usize| m * (p[a][0] * g1[0] + p[a][1] * g1[1]);
-    let f2 = |a: usize| m * (p[a][0] * g2[0] + p[a][1] * g2[1]);
-    let phi1 = [f1(0), f1(1), f1(2)];
-    let phi2 = [f2(0), f2(1), f2(2)];
+    let phi1 = [
+        corner_force(m, &p[0], g1),
+        corner_force(m, &p[1], g1),
+        corner_force(m, &p[2], g1),
+    ];
+    let phi2 = [
+        corner_force(m, &p[0], g2),
+        corner_force(m, &p[1], g2),
+        corner_force(m, &p[2], g2),
+    ];
     let phi0 = [
         -(phi1[0] + phi2[0]),
         -(phi1[1] + phi2[1]),
         -(phi1[2] + phi2[2]),
     ];
     [phi0, phi1, phi2]
+}
+
+/// Component `m · (P_a · g)` of a corner force, from row `pa` of P (a function, not a closure,
+/// so that it is always inlined).
+#[inline(always)]
+fn corner_force<T: Real>(m: T, pa: &[T; 2], g: [T; 2]) -> T {
+    m * (pa[0] * g[0] + pa[1] * g[1])
 }
 
 /// The built-in elastic laws, as a closed enum so the force loops can be monomorphised (no
@@ -179,6 +226,14 @@ impl ElasticLaw for Law {
             Law::Skalak(l) => l.response_lanes(c),
             Law::NeoHookean(l) => l.response_lanes(c),
             Law::Custom(l) => l.response_lanes(c),
+        }
+    }
+    #[inline(always)]
+    fn response_lanes32(&self, c: Sym2<Lanes32>) -> LawResponse<Lanes32> {
+        match self {
+            Law::Skalak(l) => l.response_lanes32(c),
+            Law::NeoHookean(l) => l.response_lanes32(c),
+            Law::Custom(l) => l.response_lanes32(c),
         }
     }
     fn name(&self) -> &'static str {

@@ -165,11 +165,20 @@ pub fn maxwell_update<T: Real>(
     c_prev: Sym2<T>,
     c: Sym2<T>,
 ) -> Sym2<T> {
+    s_m.scale(decay) + maxwell_increment(gain, c_prev, c)
+}
+
+/// The part of [`maxwell_update`] that the step adds to the decayed stress:
+/// (1 − a) μ_m J_mid C_mid⁻¹ ((C − C_prev)/Δt) C_mid⁻¹, from `gain` = (1 − a) μ_m / Δt. The
+/// single-precision force pass computes it in f32 and adds it to a·S_M in f64, so that the
+/// stored state keeps its memory in f64.
+#[inline(always)]
+pub fn maxwell_increment<T: Real>(gain: T, c_prev: Sym2<T>, c: Sym2<T>) -> Sym2<T> {
     let c_mid = (c_prev + c).scale(T::splat(0.5));
     let dc = c - c_prev;
     let det = c_mid.det();
     let k = gain / (det * det.sqrt());
-    s_m.scale(decay) + c_mid.adjugate().sandwich(dc).scale(k)
+    c_mid.adjugate().sandwich(dc).scale(k)
 }
 
 /// [`maxwell_update`] on a stored [`MaxwellState`]: advances it to C and returns the new S_M.

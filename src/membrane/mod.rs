@@ -40,7 +40,7 @@ pub use law::{pk1_to_nodal_forces, ElasticLaw, Law, LawResponse};
 pub use maxwell_viscosity::{MaxwellState, Viscosity};
 pub use mesh::{Mesh, MeshError};
 pub use neo_hookean::NeoHookean;
-pub use params::{LawKind, MembraneError, MembraneParams, Model};
+pub use params::{ForcePrecision, LawKind, MembraneError, MembraneParams, Model};
 pub use reference::{FaceRef, Reference};
 pub use skalak::Skalak;
 pub use tensor::{Mat32, Sym2};

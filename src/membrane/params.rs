@@ -22,6 +22,19 @@ pub enum LawKind {
     NeoHookean,
 }
 
+/// The arithmetic of the per-face mathematics of the force pass (`[capsule] force_precision`).
+/// Node positions, nodal forces, the per-capsule sums and the Maxwell states are f64 in both.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ForcePrecision {
+    /// f64, `LANES` faces at a time (bitwise the reference results).
+    #[default]
+    F64,
+    /// f32, `LANES32` faces at a time, from corner positions taken relative to the face's
+    /// first corner in f64 ([`super::force_pass`]); forces agree with f64 to ~1e-6 relative.
+    F32,
+}
+
 /// Membrane parameters in absolute lattice units (a units module derives them from Ca, C, Bq…).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MembraneParams {
@@ -43,6 +56,9 @@ pub struct MembraneParams {
     /// through the dihedral-angle model of [`super::bending`].
     #[serde(default)]
     pub kappa: f64,
+    /// Arithmetic of the face kernel (f64, the default, or f32).
+    #[serde(default)]
+    pub force_precision: ForcePrecision,
 }
 
 impl MembraneParams {
@@ -57,6 +73,7 @@ impl MembraneParams {
             k_v: 0.0,
             k_area: 0.0,
             kappa: 0.0,
+            force_precision: ForcePrecision::F64,
         }
     }
     /// Neo-Hookean membrane, no viscosity, no penalties.
@@ -135,6 +152,8 @@ pub struct Model {
     pub k_area: f64,
     /// Dihedral modulus k_b = 2√3 κ ([`super::bending`]); 0: no bending.
     pub k_b: f64,
+    /// Arithmetic of the face kernel.
+    pub precision: ForcePrecision,
 }
 
 impl Model {
@@ -156,6 +175,7 @@ impl Model {
             k_v: p.k_v,
             k_area: p.k_area,
             k_b: dihedral_modulus(p.kappa),
+            precision: p.force_precision,
         }
     }
 }

@@ -12,7 +12,7 @@
 
 use super::bending::{hinges, Hinge};
 use super::mesh::{corners, volume_of};
-use super::tensor::{cross, dot, norm3, scale3, sub3, Lanes, LANES};
+use super::tensor::{cross, dot, norm3, scale3, sub3, Lanes, Lanes32, LANES, LANES32};
 use serde::{Deserialize, Serialize};
 
 /// Reference data of one triangle (`T = f64`), or of `LANES` triangles side by side
@@ -38,6 +38,20 @@ impl FaceRef<Lanes> {
     }
 }
 
+impl FaceRef<Lanes32> {
+    /// The reference data of `LANES32` consecutive faces, one per lane, rounded to f32 (the
+    /// single-precision force pass).
+    #[inline(always)]
+    pub fn gather32(r: &[FaceRef; LANES32]) -> Self {
+        FaceRef {
+            a0: Lanes32::from_fn(|l| r[l].a0 as f32),
+            grad: std::array::from_fn(|i| {
+                std::array::from_fn(|k| Lanes32::from_fn(|l| r[l].grad[i][k] as f32))
+            }),
+        }
+    }
+}
+
 /// Reference geometry of a whole membrane (shared by all capsules made from the same mesh).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Reference {
@@ -55,6 +69,10 @@ pub struct Reference {
     /// loop reads; derived data, rebuilt by [`Reference::new`] and [`Reference::rebuild_lanes`].
     #[serde(skip)]
     pub lanes: Vec<FaceRef<Lanes>>,
+    /// `faces` regrouped by `LANES32` consecutive faces (full groups only) in f32, the layout
+    /// of the single-precision force pass; derived like `lanes`.
+    #[serde(skip)]
+    pub lanes32: Vec<FaceRef<Lanes32>>,
 }
 
 impl FaceRef {
@@ -96,17 +114,24 @@ impl Reference {
             area0,
             hinges: hinges(x, faces),
             lanes: Vec::new(),
+            lanes32: Vec::new(),
         };
         r.rebuild_lanes();
         r
     }
 
-    /// Rebuilds [`Reference::lanes`] from [`Reference::faces`] (after deserialising).
+    /// Rebuilds [`Reference::lanes`] and [`Reference::lanes32`] from [`Reference::faces`]
+    /// (after deserialising).
     pub fn rebuild_lanes(&mut self) {
         self.lanes = self
             .faces
             .chunks_exact(LANES)
             .map(|c| FaceRef::gather(c.try_into().unwrap()))
+            .collect();
+        self.lanes32 = self
+            .faces
+            .chunks_exact(LANES32)
+            .map(|c| FaceRef::gather32(c.try_into().unwrap()))
             .collect();
     }
 }

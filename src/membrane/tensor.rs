@@ -6,10 +6,12 @@
 //!   direction of the face's own 2D frame): the deformation gradient F and the first
 //!   Piola–Kirchhoff stress P = F·S.
 //!
-//! The scalar is any [`Real`]: `f64` for one face, or [`Lanes`] (`LANES` faces side by side)
-//! so that the force loop vectorises. Every [`Lanes`] operation is the `f64` operation applied
-//! lane by lane (IEEE add, sub, mul, div and sqrt are correctly rounded, and Rust never fuses
-//! them into FMAs), so a face gives bitwise the same result whichever path computes it.
+//! The scalar is any [`Real`]: `f64` for one face, [`Lanes`] (`LANES` faces side by side, f64)
+//! so that the force loop vectorises, or [`Lanes32`] (`LANES32` faces in f32, the same 64 bytes
+//! per value: the optional single-precision force pass, `[capsule] force_precision = "f32"`).
+//! Every [`Lanes`] operation is the `f64` operation applied lane by lane (IEEE add, sub, mul,
+//! div and sqrt are correctly rounded, and Rust never fuses them into FMAs), so a face gives
+//! bitwise the same result whichever f64 path computes it.
 
 use serde::{Deserialize, Serialize};
 use std::ops::{Add, Div, Mul, Neg, Sub};
@@ -45,53 +47,87 @@ impl Real for f64 {
     }
 }
 
-/// `LANES` values of `f64`, one per face, operated on element-wise.
-#[derive(Clone, Copy, Debug, PartialEq)]
-#[repr(C, align(64))]
-pub struct Lanes(pub [f64; LANES]);
+/// Number of faces processed side by side by [`Lanes32`]: 16 f32 fill the 64 bytes of 8 f64, so
+/// the f32 pass does twice the faces per instruction in the same registers.
+pub const LANES32: usize = 16;
 
-macro_rules! lanes_binop {
-    ($tr:ident, $f:ident, $op:tt) => {
-        impl $tr for Lanes {
-            type Output = Lanes;
+/// A lane vector of faces side by side: `$n` values of `$f`, operated on element-wise, with
+/// [`Real`] (constants given in f64 are rounded to `$f` once).
+macro_rules! lanes_type {
+    ($(#[$doc:meta])* $name:ident, $f:ty, $n:expr) => {
+        $(#[$doc])*
+        #[derive(Clone, Copy, Debug, PartialEq)]
+        #[repr(C, align(64))]
+        pub struct $name(pub [$f; $n]);
+
+        impl Add for $name {
+            type Output = $name;
             #[inline(always)]
-            fn $f(self, o: Lanes) -> Lanes {
-                Lanes(std::array::from_fn(|l| self.0[l] $op o.0[l]))
+            fn add(self, o: $name) -> $name {
+                $name(std::array::from_fn(|l| self.0[l] + o.0[l]))
+            }
+        }
+        impl Sub for $name {
+            type Output = $name;
+            #[inline(always)]
+            fn sub(self, o: $name) -> $name {
+                $name(std::array::from_fn(|l| self.0[l] - o.0[l]))
+            }
+        }
+        impl Mul for $name {
+            type Output = $name;
+            #[inline(always)]
+            fn mul(self, o: $name) -> $name {
+                $name(std::array::from_fn(|l| self.0[l] * o.0[l]))
+            }
+        }
+        impl Div for $name {
+            type Output = $name;
+            #[inline(always)]
+            fn div(self, o: $name) -> $name {
+                $name(std::array::from_fn(|l| self.0[l] / o.0[l]))
+            }
+        }
+        impl Neg for $name {
+            type Output = $name;
+            #[inline(always)]
+            fn neg(self) -> $name {
+                $name(self.0.map(|v| -v))
+            }
+        }
+        impl Real for $name {
+            #[inline(always)]
+            fn splat(v: f64) -> Self {
+                $name([v as $f; $n])
+            }
+            #[inline(always)]
+            fn sqrt(self) -> Self {
+                $name(self.0.map(<$f>::sqrt))
+            }
+        }
+        impl $name {
+            /// Lanes from a function of the lane index.
+            #[inline(always)]
+            pub fn from_fn(f: impl FnMut(usize) -> $f) -> Self {
+                $name(std::array::from_fn(f))
             }
         }
     };
 }
-lanes_binop!(Add, add, +);
-lanes_binop!(Sub, sub, -);
-lanes_binop!(Mul, mul, *);
-lanes_binop!(Div, div, /);
 
-impl Neg for Lanes {
-    type Output = Lanes;
-    #[inline(always)]
-    fn neg(self) -> Lanes {
-        Lanes(self.0.map(|v| -v))
-    }
-}
-
-impl Real for Lanes {
-    #[inline(always)]
-    fn splat(v: f64) -> Self {
-        Lanes([v; LANES])
-    }
-    #[inline(always)]
-    fn sqrt(self) -> Self {
-        Lanes(self.0.map(f64::sqrt))
-    }
-}
-
-impl Lanes {
-    /// Lanes from a function of the lane index.
-    #[inline(always)]
-    pub fn from_fn(f: impl FnMut(usize) -> f64) -> Self {
-        Lanes(std::array::from_fn(f))
-    }
-}
+lanes_type!(
+    /// `LANES` values of `f64`, one per face, operated on element-wise.
+    Lanes,
+    f64,
+    LANES
+);
+lanes_type!(
+    /// `LANES32` values of `f32`, one per face, operated on element-wise (the single-precision
+    /// force pass).
+    Lanes32,
+    f32,
+    LANES32
+);
 
 /// 3×2 matrix, `m[α][k]`: α ∈ {x, y, z} lab component, k ∈ {0, 1} reference direction.
 pub type Mat32<T = f64> = [[T; 2]; 3];
@@ -228,8 +264,17 @@ impl<T: Real> Sub for Sym2<T> {
 /// `F·S` for F 3×2 and S symmetric 2×2 (the first Piola–Kirchhoff stress from S).
 #[inline(always)]
 pub fn mat32_mul_sym<T: Real>(f: &Mat32<T>, s: Sym2<T>) -> Mat32<T> {
-    let row = |r: &[T; 2]| [r[0] * s.xx + r[1] * s.xy, r[0] * s.xy + r[1] * s.yy];
-    [row(&f[0]), row(&f[1]), row(&f[2])]
+    [
+        row_mul_sym(&f[0], s),
+        row_mul_sym(&f[1], s),
+        row_mul_sym(&f[2], s),
+    ]
+}
+
+/// One row of [`mat32_mul_sym`] (a function, not a closure, so that it is always inlined).
+#[inline(always)]
+fn row_mul_sym<T: Real>(r: &[T; 2], s: Sym2<T>) -> [T; 2] {
+    [r[0] * s.xx + r[1] * s.xy, r[0] * s.xy + r[1] * s.yy]
 }
 
 /// `Fᵀ·F` (the right Cauchy–Green tensor when F is the deformation gradient).

@@ -75,6 +75,7 @@ pub fn membrane_params(l: &Loaded, d: &Derived) -> Result<MembraneParams> {
         k_v: cd.k_v,
         k_area: 0.0,
         kappa: cd.kappa,
+        force_precision: cap.force_precision,
     })
 }
 
