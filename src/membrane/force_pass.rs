@@ -228,6 +228,74 @@ struct Pass<'a> {
     viscous: &'a mut [[f64; 3]],
 }
 
+/// What both passes ([`capsule_pass`], [`capsule_pass32`]) do before their face loop: clear
+/// the force arrays and take the volume first (one cheap pass, so that the volume force enters
+/// the face loop). Returns the volume's origin o (the first node), V, the volume-force factor
+/// −k_V (V − V0)/V0 and the accumulator.
+#[inline(always)]
+fn pass_start<'a>(
+    model: &Model,
+    reference: &Reference,
+    faces: &[[u32; 3]],
+    x: &[[f64; 3]],
+    elastic: &'a mut [[f64; 3]],
+    viscous: &'a mut [[f64; 3]],
+) -> ([f64; 3], f64, f64, Accum<'a>) {
+    elastic.iter_mut().for_each(|v| *v = [0.0; 3]);
+    viscous.iter_mut().for_each(|v| *v = [0.0; 3]);
+    let o = x.first().copied().unwrap_or([0.0; 3]);
+    let volume = volume_about(x, faces, o);
+    let v0 = reference.volume0;
+    let vcoef = -model.k_v * (volume - v0) / v0;
+    let acc = Accum {
+        elastic,
+        viscous,
+        w: 0.0,
+        area: 0.0,
+    };
+    (o, volume, vcoef, acc)
+}
+
+/// What both passes do after their face loop: the volume energy, the global-area and bending
+/// forces (added to the elastic ones) and the capsule's scalars.
+#[inline(always)]
+fn pass_finish<const VOL: bool>(
+    model: &Model,
+    reference: &Reference,
+    faces: &[[u32; 3]],
+    x: &[[f64; 3]],
+    acc: Accum,
+    volume: f64,
+) -> CapsuleStats {
+    let Accum {
+        elastic, w, area, ..
+    } = acc;
+    let v0 = reference.volume0;
+    let volume_energy = if VOL {
+        model.k_v * (volume - v0) * (volume - v0) / (2.0 * v0)
+    } else {
+        0.0
+    };
+    let area_energy = if model.k_area != 0.0 {
+        add_area_forces(model.k_area, reference.area0, x, faces, elastic).1
+    } else {
+        0.0
+    };
+    let bending_energy = if model.k_b != 0.0 {
+        add_bending_forces(model.k_b, &reference.hinges, x, elastic)
+    } else {
+        0.0
+    };
+    CapsuleStats {
+        volume,
+        area,
+        elastic_energy: w,
+        volume_energy,
+        area_energy,
+        bending_energy,
+    }
+}
+
 #[inline(always)]
 fn capsule_pass<L: ElasticLaw + ?Sized, const VISC: bool, const VOL: bool>(
     law: &L,
@@ -243,21 +311,9 @@ fn capsule_pass<L: ElasticLaw + ?Sized, const VISC: bool, const VOL: bool>(
         elastic,
         viscous,
     } = p;
-    elastic.iter_mut().for_each(|v| *v = [0.0; 3]);
-    viscous.iter_mut().for_each(|v| *v = [0.0; 3]);
     let visc = model.viscosity;
     let (decay, gain) = (visc.decay(dt), visc.gain(dt));
-    let o = x.first().copied().unwrap_or([0.0; 3]);
-    // The volume first (one cheap pass), so that the volume force enters the face loop.
-    let volume = volume_about(x, faces, o);
-    let v0 = reference.volume0;
-    let vcoef = -model.k_v * (volume - v0) / v0;
-    let mut acc = Accum {
-        elastic,
-        viscous,
-        w: 0.0,
-        area: 0.0,
-    };
+    let (o, volume, vcoef, mut acc) = pass_start(model, reference, faces, x, elastic, viscous);
     let n = faces.len();
     let o_l = o.map(Lanes::splat);
     let mut out = FaceOut::<Lanes>::zero();
@@ -296,32 +352,7 @@ fn capsule_pass<L: ElasticLaw + ?Sized, const VISC: bool, const VOL: bool>(
             acc.add::<Lanes, VISC>(&fs[l], a0[l], &out, l);
         }
     }
-    let Accum {
-        elastic, w, area, ..
-    } = acc;
-    let volume_energy = if VOL {
-        model.k_v * (volume - v0) * (volume - v0) / (2.0 * v0)
-    } else {
-        0.0
-    };
-    let area_energy = if model.k_area != 0.0 {
-        add_area_forces(model.k_area, reference.area0, x, faces, elastic).1
-    } else {
-        0.0
-    };
-    let bending_energy = if model.k_b != 0.0 {
-        add_bending_forces(model.k_b, &reference.hinges, x, elastic)
-    } else {
-        0.0
-    };
-    CapsuleStats {
-        volume,
-        area,
-        elastic_energy: w,
-        volume_energy,
-        area_energy,
-        bending_energy,
-    }
+    pass_finish::<VOL>(model, reference, faces, x, acc, volume)
 }
 
 /// The f32 lanes of the `LANES` f64 lanes of `a` (lanes 0..8) and of `b` (lanes 8..16).
@@ -374,20 +405,9 @@ fn capsule_pass32<L: ElasticLaw + ?Sized, const VISC: bool, const VOL: bool>(
         elastic,
         viscous,
     } = p;
-    elastic.iter_mut().for_each(|v| *v = [0.0; 3]);
-    viscous.iter_mut().for_each(|v| *v = [0.0; 3]);
     let visc = model.viscosity;
     let (decay, gain) = (visc.decay(dt), visc.gain(dt));
-    let o = x.first().copied().unwrap_or([0.0; 3]);
-    let volume = volume_about(x, faces, o);
-    let v0 = reference.volume0;
-    let vcoef = -model.k_v * (volume - v0) / v0;
-    let mut acc = Accum {
-        elastic,
-        viscous,
-        w: 0.0,
-        area: 0.0,
-    };
+    let (o, volume, vcoef, mut acc) = pass_start(model, reference, faces, x, elastic, viscous);
     let n = faces.len();
     let mut out = FaceOut::<Lanes32>::zero();
     let pre = reference.lanes32.len() == n / LANES32;
@@ -454,32 +474,7 @@ fn capsule_pass32<L: ElasticLaw + ?Sized, const VISC: bool, const VOL: bool>(
             acc.add::<Lanes32, VISC>(&fs[l], a0[l], &out, l);
         }
     }
-    let Accum {
-        elastic, w, area, ..
-    } = acc;
-    let volume_energy = if VOL {
-        model.k_v * (volume - v0) * (volume - v0) / (2.0 * v0)
-    } else {
-        0.0
-    };
-    let area_energy = if model.k_area != 0.0 {
-        add_area_forces(model.k_area, reference.area0, x, faces, elastic).1
-    } else {
-        0.0
-    };
-    let bending_energy = if model.k_b != 0.0 {
-        add_bending_forces(model.k_b, &reference.hinges, x, elastic)
-    } else {
-        0.0
-    };
-    CapsuleStats {
-        volume,
-        area,
-        elastic_energy: w,
-        volume_energy,
-        area_energy,
-        bending_energy,
-    }
+    pass_finish::<VOL>(model, reference, faces, x, acc, volume)
 }
 
 /// [`capsule_pass`] (or [`capsule_pass32`] for `force_precision = "f32"`) with the viscous and
