@@ -78,6 +78,13 @@ pub enum Command {
         /// Stop again after this step with a checkpoint.
         #[arg(long, value_name = "STEP")]
         stop_at_step: Option<u64>,
+        /// Go on to this last step instead of the run's own end (also after it finished).
+        #[arg(long, value_name = "N", conflicts_with = "duration")]
+        steps: Option<u64>,
+        /// Go on to this time in t* instead of the run's own end (runs with capsules; also
+        /// after it finished).
+        #[arg(long, value_name = "T")]
+        duration: Option<f64>,
     },
     /// Fit D(t/t*) of a finished run: fit.csv, summary.json, fit.png/svg.
     Fit {
@@ -303,6 +310,8 @@ where
             threads,
             quiet,
             stop_at_step,
+            steps,
+            duration,
         } => {
             init_threads(threads)?;
             crate::sim::driver::install_signal_handlers()?;
@@ -311,7 +320,13 @@ where
                 stop_at: stop_at_step,
                 strict: false,
             };
-            let outcome = crate::sim::driver::resume(&dir, &opts)?;
+            use crate::sim::driver::RunLength;
+            let length = match (steps, duration) {
+                (Some(n), _) => Some(RunLength::Steps(n)),
+                (None, Some(t)) => Some(RunLength::Duration(t)),
+                (None, None) => None,
+            };
+            let outcome = crate::sim::driver::resume_to(&dir, &opts, length)?;
             report_stop(&outcome, &dir);
         }
         Command::Fit { dir, json, until } => {

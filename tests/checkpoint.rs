@@ -175,6 +175,47 @@ fn stop_and_resume_is_bitwise_the_uninterrupted_run_with_any_thread_count() {
 }
 
 #[test]
+fn a_finished_run_extended_by_resume_is_bitwise_the_longer_run() {
+    // 1.5 t* (1440 steps, on the row cadence of 96 steps), finished and fitted, then taken
+    // on to the reference's 2.5 t* with `resume --duration`.
+    let d = fresh("extend");
+    let o = run_cmd(&d, 2)
+        .args(["--set", "run.duration=1.5"])
+        .output()
+        .unwrap();
+    ok(&o, "short run");
+    let short: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(short["steps"].as_u64(), Some(1440));
+    // A run cannot be shortened, and the error says so before anything changes.
+    let o = bin()
+        .arg("resume")
+        .arg(&d)
+        .args(["--quiet", "--duration", "1.0"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success(), "shortening must fail");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--steps/--duration") && err.contains("1440"),
+        "{err}"
+    );
+    let o = bin()
+        .arg("resume")
+        .arg(&d)
+        .args(["--quiet", "--threads", "1", "--duration", "2.5"])
+        .output()
+        .unwrap();
+    ok(&o, "extension");
+    assert_same_as_reference(&d, "1.5 t* extended to 2.5 t*");
+    let long: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(long["steps"].as_u64(), Some(STEPS));
+    let resolved = std::fs::read_to_string(d.join("config.resolved.toml")).unwrap();
+    assert!(resolved.contains("duration = 2.5"), "{resolved}");
+}
+
+#[test]
 fn a_run_killed_at_random_moments_resumes_to_the_same_outputs() {
     let t = Instant::now();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);

@@ -469,18 +469,84 @@ pub fn find_checkpoint(dir: &Path) -> Result<(PathBuf, Checkpoint)> {
     })
 }
 
+/// A new end for a resumed run (`capsflow resume --steps N` or `--duration T`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum RunLength {
+    /// `run.steps`: the last step.
+    Steps(u64),
+    /// `run.duration`: the end time in t* (runs with capsules).
+    Duration(f64),
+}
+
+/// The checkpoint's configuration with `[run]` ending at `length` instead: whichever of
+/// `steps` and `duration` the run had is replaced, everything else stays as it was.
+pub fn extend_config(config: &str, length: RunLength) -> Result<String> {
+    let mut table: toml::Table = config
+        .parse()
+        .context("the configuration stored in the checkpoint")?;
+    let run = table
+        .entry("run")
+        .or_insert_with(|| toml::Value::Table(Default::default()))
+        .as_table_mut()
+        .context("the stored configuration's `run` is not a table")?;
+    run.remove("steps");
+    run.remove("duration");
+    match length {
+        RunLength::Steps(n) => {
+            let n = i64::try_from(n).context("--steps: too large")?;
+            run.insert("steps".into(), toml::Value::Integer(n));
+        }
+        RunLength::Duration(t) => {
+            run.insert("duration".into(), toml::Value::Float(t));
+        }
+    }
+    toml::to_string(&table).context("serialising the extended configuration")
+}
+
 /// `capsflow resume DIR`: continues the run of `dir` from its newest valid checkpoint to the end.
 pub fn resume(dir: &Path, opts: &RunOptions) -> Result<Outcome> {
-    let (path, ck) = find_checkpoint(dir)?;
+    resume_to(dir, opts, None)
+}
+
+/// `capsflow resume DIR [--steps N | --duration T]`: as [`resume`], and with a `length` the
+/// run goes on to that new end instead of the one it was started with, also when it had
+/// finished. The checkpoints written from then on, `config.resolved.toml`, the summary and
+/// the fit carry the new end; every output row already written is kept, and the steps run
+/// are the same as those of a run asked for the new length from the start (a test).
+pub fn resume_to(dir: &Path, opts: &RunOptions, length: Option<RunLength>) -> Result<Outcome> {
+    let (path, mut ck) = find_checkpoint(dir)?;
     if !opts.quiet {
         eprintln!("resuming from {} (step {})", path.display(), ck.step);
+    }
+    if let Some(length) = length {
+        ck.config = extend_config(&ck.config, length)?;
     }
     let loaded = crate::config::parse(
         &ck.config,
         &format!("the configuration in {}", path.display()),
         &[],
     )
-    .map_err(anyhow::Error::from)?;
+    .map_err(|e| match length {
+        Some(_) => anyhow::anyhow!("--steps/--duration: {e}"),
+        None => anyhow::Error::from(e),
+    })?;
+    if length.is_some() {
+        let steps = crate::units::Derived::from_config(&loaded.config).steps;
+        anyhow::ensure!(
+            steps > ck.step,
+            "--steps/--duration: the new end (step {steps}) must lie after the checkpoint's \
+             step {}; a run cannot be shortened",
+            ck.step
+        );
+        if crate::parallel::is_root() {
+            // the folder describes the run as it now goes on
+            let d = crate::units::Derived::from_config(&loaded.config);
+            crate::sim::write_resolved(dir, &loaded, &d)?;
+            if !opts.quiet {
+                eprintln!("extending the run to step {steps}");
+            }
+        }
+    }
     // a finished run stays as it is: nothing to continue, and its outputs (and wall-clock
     // time) are not rewritten
     let steps = crate::units::Derived::from_config(&loaded.config).steps;
