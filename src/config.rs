@@ -282,6 +282,17 @@ pub struct Ibm {
     /// slows.
     #[serde(default)]
     pub volume_constraint: bool,
+    /// Spread the nodal forces inside the fluid's sweep, row by row just before each row is
+    /// collided (`true`, the default; [`crate::ibm::FusedSpread`]), or in a pass of its own
+    /// before the fluid step (`false`). Bitwise the same results; the fused way saves the
+    /// force field's round trip through memory (docs/performance.md). Distributed runs
+    /// always spread in a pass of their own.
+    #[serde(default = "default_true")]
+    pub fused_spreading: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 impl Default for Ibm {
@@ -293,6 +304,7 @@ impl Default for Ibm {
             self_mobility_iterations: DEFAULT_SELF_MOBILITY_ITERATIONS,
             self_mobility_tolerance: DEFAULT_SELF_MOBILITY_TOLERANCE,
             volume_constraint: false,
+            fused_spreading: true,
         }
     }
 }

@@ -64,6 +64,15 @@ pub trait FluidSolver: Send + Sync {
         let window = self.force_window(grid);
         ibm::spread_afresh(buf, grid, k, positions, forces, self.force_field(), &window);
     }
+    /// One step whose active force rows (marked by [`ForceField::plan_rows`]) are filled by
+    /// `src` ([`crate::ibm::FusedSpread`]). By default the rows are filled first and the step
+    /// follows; the serial fluid fills each row inside its sweep, just before colliding it
+    /// ([`Fluid::step_filling`]). The same field and step either way.
+    fn step_filling(&mut self, src: &dyn crate::fluid::RowForces) {
+        let ny = self.size()[1];
+        self.force_field().fill_active_rows(ny, src);
+        self.step();
+    }
     /// The velocity of the last step interpolated to `positions` ([`ibm::interpolate`] over
     /// [`Fluid::step_velocity`]).
     fn interpolate(&self, grid: &Grid, k: KernelKind, positions: &[[f64; 3]], out: &mut [[f64; 3]]);
@@ -97,6 +106,9 @@ pub trait FluidSolver: Send + Sync {
 impl<S: Storage> FluidSolver for Fluid<S> {
     fn step(&mut self) {
         Fluid::step(self)
+    }
+    fn step_filling(&mut self, src: &dyn crate::fluid::RowForces) {
+        Fluid::step_filling(self, src)
     }
     fn size(&self) -> [usize; 3] {
         Fluid::size(self)

@@ -210,6 +210,54 @@ fn the_volume_constraint_holds_the_volumes_of_squeezed_capsules() {
 /// units, so that layers slide past each other and membranes meet: identical outputs with 1
 /// and 2 threads; the contact forces keep every pair of membranes apart, volumes hold, and
 /// the particle stress (with a viscous part) and both relative viscosities are written.
+/// The spreading fused into the fluid's sweep (the default) and the separate pass give the
+/// same bits, in a dense box (φ = 0.25) between walls, with the two-point and the 3-point
+/// kernel, on one and two threads.
+#[test]
+fn fused_and_separate_spreading_give_the_same_run() {
+    let dir = tmpdir("susp", "fused");
+    for kernel in ["two_point", "peskin3"] {
+        let k = format!("ibm.kernel=\"{kernel}\"");
+        let sets = [
+            "--set",
+            &k,
+            "--set",
+            "capsule.capillary=1.0",
+            "--set",
+            "run.duration=0.3",
+        ];
+        let fused = run(
+            &dir,
+            &format!("{kernel}_fused"),
+            DENSE,
+            &[&sets[..], &["--threads", "2"]].concat(),
+        );
+        for threads in ["1", "2"] {
+            let separate = run(
+                &dir,
+                &format!("{kernel}_separate_{threads}"),
+                DENSE,
+                &[
+                    &sets[..],
+                    &["--set", "ibm.fused_spreading=false", "--threads", threads],
+                ]
+                .concat(),
+            );
+            for f in ["capsules.csv", "suspension.csv", "fluid.csv"] {
+                assert_eq!(
+                    std::fs::read(fused.join(f)).unwrap(),
+                    std::fs::read(separate.join(f)).unwrap(),
+                    "{kernel}: {f} differs between the fused and the separate spreading ({threads} threads)"
+                );
+            }
+        }
+        // the capsules carry stress, so the forces spread were not trivial
+        let c = csv(&fused.join("suspension.csv"));
+        let mu = *c["mu_r_stresslet"].last().unwrap();
+        assert!(mu > 1.02, "{kernel}: μ_r = {mu}");
+    }
+}
+
 #[test]
 fn dense_suspension_is_thread_independent_and_stays_apart() {
     let dir = tmpdir("susp", "dense");

@@ -91,6 +91,47 @@ impl ForceField {
         }
     }
 
+    /// The uniform part ([`Self::set_uniform`]).
+    pub fn uniform(&self) -> Option<[f64; 3]> {
+        self.uniform
+    }
+
+    /// Clears the field (as [`Self::clear`]) and marks the rows for which `active(row)` holds
+    /// as active and written, for a sweep that fills them completely
+    /// ([`crate::fluid::Fluid::step_filling`]); their cells are left as they are until then.
+    pub fn plan_rows(&mut self, active: impl Fn(usize) -> bool) {
+        self.clear_lazily();
+        for row in 0..self.active.len() {
+            if active(row) {
+                // rewritten whole by the sweep: not reset first
+                self.stale[row] = false;
+                if !self.dirty[row] {
+                    self.dirty[row] = true;
+                    self.touched.push(row);
+                }
+                self.active[row] = true;
+            }
+        }
+        self.settle();
+    }
+
+    /// Sets the cells of every active row to the uniform part and lets `src` add the rest, in
+    /// parallel over rows: what [`crate::fluid::Fluid::step_filling`] does inside its sweep,
+    /// for a solver that fills the field before its step.
+    pub fn fill_active_rows(&mut self, ny: usize, src: &dyn RowForces) {
+        use rayon::prelude::*;
+        let (nx, g) = (self.nx, self.uniform.unwrap_or([0.0; 3]));
+        let active = &self.active;
+        self.f
+            .par_chunks_mut(nx)
+            .enumerate()
+            .filter(|(row, _)| active[*row])
+            .for_each(|(row, cells)| {
+                cells.fill(g);
+                src.add_row(row % ny, row / ny, cells);
+            });
+    }
+
     /// Resets the field to the uniform part, touching only rows written since the last clear.
     pub fn clear(&mut self) {
         self.clear_lazily();
@@ -179,6 +220,15 @@ impl ForceField {
         }
         t
     }
+}
+
+/// What fills the force rows inside the fluid's sweep ([`crate::fluid::Fluid::step_filling`]):
+/// the spreading of the immersed boundary, carried out row by row where the collision needs
+/// it ([`crate::ibm::FusedSpread`]).
+pub trait RowForces: Sync {
+    /// Adds the force density of lattice row y of plane z to `cells` (its nx cells, which
+    /// hold the uniform part).
+    fn add_row(&self, y: usize, z: usize, cells: &mut [[f64; 3]]);
 }
 
 /// Asks the cache for the lines of cells `at` and `at + 1` of a field of 3-vectors (the bytes 0

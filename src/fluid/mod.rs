@@ -36,7 +36,7 @@ pub mod stats;
 pub mod storage;
 
 use crate::lattice::{self, Num, C, CF, OPP, Q, W};
-pub use force::ForceField;
+pub use force::{ForceField, RowForces};
 use rayon::prelude::*;
 pub use stats::{FieldStats, RowStats};
 pub use storage::Storage;
@@ -392,17 +392,31 @@ impl<S: Storage> Fluid<S> {
     /// One time step: stream and collide with the current force field, walls included
     /// (pull from the second lattice, or the next of the two AA steps).
     pub fn step(&mut self) {
+        self.step_with(None)
+    }
+
+    /// [`Self::step`] with the force of the active rows computed inside the sweep: each work
+    /// item first sets the cells of its active rows to the uniform force and lets `src` add
+    /// the rest ([`RowForces`]), then collides them while they are in cache. The field holds
+    /// the same values afterwards as if they had been written before the step, so outputs
+    /// and the interpolation read it as usual. The rows marked active
+    /// ([`ForceField::plan_rows`]) are the ones filled.
+    pub fn step_filling(&mut self, src: &dyn RowForces) {
+        self.step_with(Some(src))
+    }
+
+    fn step_with(&mut self, fill: Option<&dyn RowForces>) {
         match (self.streaming, self.swapped) {
             (Streaming::TwoLattice, _) => {
-                self.step_kind::<PULL>();
+                self.step_kind::<PULL>(fill);
                 std::mem::swap(&mut self.f, &mut self.g);
             }
             (Streaming::Aa, false) => {
-                self.step_kind::<AA_NEIGHBOUR>();
+                self.step_kind::<AA_NEIGHBOUR>(fill);
                 self.swapped = true;
             }
             (Streaming::Aa, true) => {
-                self.step_kind::<AA_LOCAL>();
+                self.step_kind::<AA_LOCAL>(fill);
                 self.swapped = false;
             }
         }
@@ -416,7 +430,7 @@ impl<S: Storage> Fluid<S> {
     /// narrow boxes through the row-block gather ([`Self::update_block`]), the other rows
     /// through the vector kernel ([`Self::update_row_direct`]). Which cells take which path
     /// depends only on the geometry, so every streaming pattern does the same arithmetic.
-    fn step_kind<const KIND: u8>(&mut self) {
+    fn step_kind<const KIND: u8>(&mut self, fill: Option<&dyn RowForces>) {
         // Reads from `src`, writes through `dst`; the same array for the AA steps, which
         // therefore never touch `self.f` through a reference during the sweep.
         let (src, dst) = if KIND == PULL {
@@ -427,6 +441,9 @@ impl<S: Storage> Fluid<S> {
         };
         let src = SharedMut(src as *mut S);
         let vel = self.step_u.as_mut().map(|u| SharedMut(u.as_mut_ptr()));
+        // The force rows a work item fills (only its own rows, before it reads them).
+        let force_cells = SharedMut(self.force.f.as_mut_ptr());
+        let uniform = self.force.uniform().unwrap_or([0.0; 3]);
         let this = &*self;
         let rows = this.rows_per_block();
         let per_plane = this.ny.div_ceil(rows);
@@ -445,6 +462,24 @@ impl<S: Storage> Fluid<S> {
                     };
                     // (The whole wrapper is captured, not its raw-pointer field.)
                     let src = { src }.0 as *const S;
+                    if let Some(fill) = fill {
+                        let nx = this.nx;
+                        for y in y0..y1 {
+                            let row = y + this.ny * z;
+                            if this.force.row_active(row) {
+                                // SAFETY: row `row` belongs to this work item alone, and
+                                // nothing reads it before this item collides it.
+                                let cells = unsafe {
+                                    std::slice::from_raw_parts_mut(
+                                        { force_cells }.0.add(row * nx),
+                                        nx,
+                                    )
+                                };
+                                cells.fill(uniform);
+                                fill.add_row(y, z, cells);
+                            }
+                        }
+                    }
                     // SAFETY: each task reads and writes only the slots of its own rows: in
                     // `g` for two lattices; for the AA steps the slots the cells of these
                     // rows read are exactly the ones they write ([`aa`]), whole cache lines

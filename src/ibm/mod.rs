@@ -199,6 +199,9 @@ pub struct SpreadBuffers {
     order: Vec<u32>,
     start: Vec<usize>,
     fill: Vec<usize>,
+    /// The fused spreading's stencils, in `order`: per node the wrapped first x cell, the
+    /// weights along x, y and z and the force ([`FusedSpread::prepare`]), 3 W + 4 values.
+    stencils: Vec<f64>,
 }
 
 /// [`spread`] with buffers kept by the caller.
@@ -315,55 +318,8 @@ fn spread_k<K: Delta<W>, const W: usize>(
     let (p0, p1, poff) = (window.planes.start, window.planes.end, window.plane_offset);
     // The local field row of row y of plane z (both inside the window).
     let local = move |y: usize, z: usize| (y - y0 + off) + fny * (z - p0 + poff);
-    // Nodes whose stencil misses the window's rows are left out (SKIP): a slab of a distributed
-    // run buckets only the nodes near it. Dropping nodes keeps the order of the others, so each
-    // cell still sums in the whole-lattice order.
-    const SKIP: u32 = u32::MAX;
-    let whole = y0 == 0 && y1 == ny && p0 == 0 && p1 == nz;
-    let SpreadBuffers {
-        row,
-        order,
-        start,
-        fill,
-    } = buf;
-    positions
-        .par_iter()
-        .with_min_len(4096)
-        .map(|p| {
-            assert!(
-                grid.outside(K::KIND, p[2]).is_none(),
-                "node outside the fluid: call check_inside first"
-            );
-            let [_, y, z] = first_cells::<K, W>(&periods, p);
-            // Rows y … y + W − 1 and planes z … z + W − 1 (wrapped) against the window's.
-            let reaches = |first: usize, n: usize, window: &std::ops::Range<usize>| {
-                (0..W).any(|b| window.contains(&((first + b) % n)))
-            };
-            if !(whole || reaches(y, ny, &window.rows) && reaches(z, nz, &window.planes)) {
-                return SKIP;
-            }
-            (y + ny * z) as u32
-        })
-        .collect_into_vec(row);
-    // A counting sort by row, stable: node order within a row.
-    let rows = ny * nz;
-    start.clear();
-    start.resize(rows + 1, 0);
-    for &r in row.iter().filter(|&&r| r != SKIP) {
-        start[r as usize + 1] += 1;
-    }
-    for r in 0..rows {
-        start[r + 1] += start[r];
-    }
-    fill.clear();
-    fill.extend_from_slice(&start[..rows]);
-    order.resize(start[rows], 0);
-    for (n, &r) in row.iter().enumerate() {
-        if r != SKIP {
-            order[fill[r as usize]] = n as u32;
-            fill[r as usize] += 1;
-        }
-    }
+    bucket::<K, W>(buf, grid, positions, window);
+    let SpreadBuffers { order, start, .. } = buf;
     let (order, start) = (&*order, &*start);
     let planes_per_slab = SLAB_PLANES
         .max(nz / (4 * rayon::current_num_threads()))
@@ -431,6 +387,267 @@ fn spread_k<K: Delta<W>, const W: usize>(
             }
         }
     });
+}
+
+/// Nodes whose stencil misses the window's rows are left out (SKIP): a slab of a distributed
+/// run buckets only the nodes near it.
+const SKIP: u32 = u32::MAX;
+
+/// Sorts the nodes (their indices) by the lattice row y + ny z where their stencil starts, a
+/// stable counting sort (node order within a row): `buf.order[buf.start[r]..buf.start[r + 1]]`
+/// are the nodes of row r. Nodes whose stencil misses `window` are left out; dropping nodes
+/// keeps the order of the others, so each cell still sums in the whole-lattice order.
+fn bucket<K: Delta<W>, const W: usize>(
+    buf: &mut SpreadBuffers,
+    grid: &Grid,
+    positions: &[[f64; 3]],
+    window: &RowWindow,
+) {
+    let [_, ny, nz] = grid.size;
+    let periods = grid.periods();
+    let (y0, y1) = (window.rows.start, window.rows.end);
+    let (p0, p1) = (window.planes.start, window.planes.end);
+    let whole = y0 == 0 && y1 == ny && p0 == 0 && p1 == nz;
+    let SpreadBuffers {
+        row,
+        order,
+        start,
+        fill,
+        ..
+    } = buf;
+    positions
+        .par_iter()
+        .with_min_len(4096)
+        .map(|p| {
+            assert!(
+                grid.outside(K::KIND, p[2]).is_none(),
+                "node outside the fluid: call check_inside first"
+            );
+            let [_, y, z] = first_cells::<K, W>(&periods, p);
+            // Rows y … y + W − 1 and planes z … z + W − 1 (wrapped) against the window's.
+            let reaches = |first: usize, n: usize, window: &std::ops::Range<usize>| {
+                (0..W).any(|b| window.contains(&((first + b) % n)))
+            };
+            if !(whole || reaches(y, ny, &window.rows) && reaches(z, nz, &window.planes)) {
+                return SKIP;
+            }
+            (y + ny * z) as u32
+        })
+        .collect_into_vec(row);
+    // A counting sort by row, stable: node order within a row.
+    let rows = ny * nz;
+    start.clear();
+    start.resize(rows + 1, 0);
+    for &r in row.iter().filter(|&&r| r != SKIP) {
+        start[r as usize + 1] += 1;
+    }
+    for r in 0..rows {
+        start[r + 1] += start[r];
+    }
+    fill.clear();
+    fill.extend_from_slice(&start[..rows]);
+    order.resize(start[rows], 0);
+    for (n, &r) in row.iter().enumerate() {
+        if r != SKIP {
+            order[fill[r as usize]] = n as u32;
+            fill[r as usize] += 1;
+        }
+    }
+}
+
+/// The spreading of a step carried out inside the fluid's sweep instead of before it
+/// ([`crate::fluid::Fluid::step_filling`]). [`FusedSpread::prepare`] sorts the nodes by the row
+/// where their stencil starts, computes each node's stencil once (first x cell, weights,
+/// force: 3 W + 4 values) and marks the rows the stencils reach. Then, as the sweep comes to
+/// an active row, [`crate::fluid::RowForces::add_row`] gathers that row's force from the W²
+/// buckets whose stencils cover it, and the collision reads it from cache. The force field
+/// is written once, row by row, instead of being scattered into by the nodes and read back
+/// cold by the fluid step. Each cell adds its contributions in the order of [`spread`] (by
+/// start plane, then start row, then node order), so the field and the whole run are
+/// bitwise those of the separate spreading (tests here and in `tests/suspension.rs`).
+pub struct FusedSpread<'a> {
+    grid: Grid,
+    kernel: KernelKind,
+    stencils: &'a [f64],
+    start: &'a [usize],
+}
+
+impl<'a> FusedSpread<'a> {
+    /// Whether the fused spreading gives the separate one's sums on this lattice: not in a
+    /// periodic box of fewer than 8 planes, where the separate spreading's one slab visits
+    /// the start planes in another order, and not with fewer rows than the widest kernel
+    /// (where one stencil covers a row twice).
+    pub fn applies(grid: &Grid) -> bool {
+        (!grid.periodic_z || grid.size[2] >= 8) && grid.size[1] >= 4
+    }
+
+    /// Buckets the nodes (as [`spread`] does), clears `field` and marks the rows their
+    /// stencils reach as active ([`ForceField::plan_rows`]), before [`Self::view`]. Nodes must
+    /// have passed [`check_inside`], and [`Self::applies`] must hold.
+    pub fn prepare(
+        buf: &mut SpreadBuffers,
+        grid: &Grid,
+        k: KernelKind,
+        positions: &[[f64; 3]],
+        forces: &[[f64; 3]],
+        field: &mut ForceField,
+    ) {
+        assert_eq!(positions.len(), forces.len(), "one force per node");
+        assert!(
+            positions.len() < u32::MAX as usize,
+            "more than 2³² − 1 nodes on one rank"
+        );
+        assert!(
+            Self::applies(grid),
+            "fused spreading on a lattice it does not apply to"
+        );
+        let window = RowWindow::whole(grid);
+        match k {
+            KernelKind::TwoPoint => {
+                bucket::<kernel::TwoPoint, 2>(buf, grid, positions, &window);
+                Self::stencils::<kernel::TwoPoint, 2>(buf, grid, positions, forces);
+            }
+            KernelKind::Peskin3 => {
+                bucket::<kernel::Peskin3, 3>(buf, grid, positions, &window);
+                Self::stencils::<kernel::Peskin3, 3>(buf, grid, positions, forces);
+            }
+            KernelKind::Peskin4 => {
+                bucket::<kernel::Peskin4, 4>(buf, grid, positions, &window);
+                Self::stencils::<kernel::Peskin4, 4>(buf, grid, positions, forces);
+            }
+        }
+        let w = k.width();
+        let [_, ny, nz] = grid.size;
+        let start = &buf.start;
+        let filled = |y: usize, z: usize| start[y + ny * z + 1] > start[y + ny * z];
+        // A row is reached when a stencil starts in one of the W × W rows at or before it.
+        let periodic_z = grid.periodic_z;
+        field.plan_rows(|row| {
+            let (y, z) = (row % ny, row / ny);
+            (0..w.min(nz)).any(|dz| {
+                let p = z as i64 - dz as i64;
+                let p = if p >= 0 {
+                    p as usize
+                } else if periodic_z {
+                    (p + nz as i64) as usize
+                } else {
+                    return false;
+                };
+                (0..w.min(ny)).any(|dy| filled((y + ny - dy) % ny, p))
+            })
+        });
+    }
+
+    /// Each node's stencil and force, in bucket order, computed once for the W² rows that
+    /// gather it: the first x cell (wrapped), the weights of [`stencil`] bit for bit, the force.
+    fn stencils<K: Delta<W>, const W: usize>(
+        buf: &mut SpreadBuffers,
+        grid: &Grid,
+        positions: &[[f64; 3]],
+        forces: &[[f64; 3]],
+    ) {
+        let periods = grid.periods();
+        let stride = 3 * W + 4;
+        let SpreadBuffers {
+            order, stencils, ..
+        } = buf;
+        stencils.resize(order.len() * stride, 0.0);
+        stencils
+            .par_chunks_mut(512 * stride)
+            .zip(order.par_chunks(512))
+            .for_each(|(out, nodes)| {
+                for (j, (rec, &n)) in out.chunks_exact_mut(stride).zip(nodes).enumerate() {
+                    if let Some(&m) = nodes.get(j + 2 * LOOKAHEAD) {
+                        prefetch_cells(positions, m as usize);
+                        prefetch_cells(forces, m as usize);
+                    }
+                    let s = stencil::<K, W>(&periods, &positions[n as usize]);
+                    rec[0] = s.cells[0][0] as f64;
+                    for a in 0..3 {
+                        rec[1 + a * W..1 + (a + 1) * W].copy_from_slice(&s.weights[a]);
+                    }
+                    rec[1 + 3 * W..].copy_from_slice(&forces[n as usize]);
+                }
+            });
+    }
+
+    /// The rows' forces of the nodes bucketed by [`Self::prepare`] (the same `positions`,
+    /// unmoved since), for the sweep.
+    pub fn view(buf: &'a SpreadBuffers, grid: &Grid, k: KernelKind) -> Self {
+        assert_eq!(
+            buf.stencils.len(),
+            buf.order.len() * (3 * k.width() + 4),
+            "prepare the fused spreading first"
+        );
+        FusedSpread {
+            grid: *grid,
+            kernel: k,
+            stencils: &buf.stencils,
+            start: &buf.start,
+        }
+    }
+
+    /// [`crate::fluid::RowForces::add_row`] for one kernel.
+    fn add_row_k<const W: usize>(&self, y: usize, z: usize, cells: &mut [[f64; 3]]) {
+        let [nx, ny, nz] = self.grid.size;
+        let stride = 3 * W + 4;
+        // The start rows whose stencils reach row y: ascending (the separate spreading visits
+        // a plane's rows in index order), each once.
+        let mut rows = [0usize; W];
+        let mut n_rows = 0;
+        for dy in 0..W {
+            let r = (y + ny * W - dy) % ny;
+            if !rows[..n_rows].contains(&r) {
+                rows[n_rows] = r;
+                n_rows += 1;
+            }
+        }
+        rows[..n_rows].sort_unstable();
+        // The start planes, from z − (W − 1) up to z (the order of the separate spreading's
+        // slabs), wrapped in a periodic box and cut at the bottom wall otherwise.
+        for dz in (0..W).rev() {
+            let p = z as i64 - dz as i64;
+            let plane = if p >= 0 {
+                p as usize
+            } else if self.grid.periodic_z {
+                (p + nz as i64) as usize
+            } else {
+                continue;
+            };
+            // the stencil's z weight that falls on plane z
+            let c = (z + nz - plane) % nz;
+            for &r in &rows[..n_rows] {
+                let bucket = r + ny * plane;
+                let b = (y + ny - r) % ny;
+                let recs =
+                    &self.stencils[self.start[bucket] * stride..self.start[bucket + 1] * stride];
+                for rec in recs.chunks_exact(stride) {
+                    let x0 = rec[0] as usize;
+                    let wx = &rec[1..1 + W];
+                    let wyz = rec[1 + W + b] * rec[1 + 2 * W + c];
+                    let f = &rec[1 + 3 * W..];
+                    for a in 0..W {
+                        let w = wx[a] * wyz;
+                        let x = if x0 + a < nx { x0 + a } else { (x0 + a) % nx };
+                        let cell = &mut cells[x];
+                        cell[0] += w * f[0];
+                        cell[1] += w * f[1];
+                        cell[2] += w * f[2];
+                    }
+                }
+            }
+        }
+    }
+}
+
+impl crate::fluid::RowForces for FusedSpread<'_> {
+    fn add_row(&self, y: usize, z: usize, cells: &mut [[f64; 3]]) {
+        match self.kernel {
+            KernelKind::TwoPoint => self.add_row_k::<2>(y, z, cells),
+            KernelKind::Peskin3 => self.add_row_k::<3>(y, z, cells),
+            KernelKind::Peskin4 => self.add_row_k::<4>(y, z, cells),
+        }
+    }
 }
 
 /// Does the stencil of a node at `p` start (wrapped) in a row y ∈ `block[0]` of a plane
@@ -605,6 +822,8 @@ pub fn interpolate_starting_in(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
 
     const ALL: [KernelKind; 3] = KernelKind::ALL;
 
@@ -704,11 +923,8 @@ mod tests {
             let g = Grid { size, periodic_z };
             let mut pos = Vec::new();
             let mut frc = Vec::new();
-            let mut r = 0.123_f64;
-            let mut next = || {
-                r = (r * 9301.0 + 49297.0) % 233280.0 / 233280.0;
-                r
-            };
+            let mut rng = ChaCha8Rng::seed_from_u64(7);
+            let mut next = || rng.random::<f64>();
             for _ in 0..500 {
                 let z = if periodic_z {
                     -5.0 + 20.0 * next()
@@ -747,5 +963,91 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The fused spreading (buckets and stencils first, then each active row gathered on its
+    /// own, as the fluid's sweep does) against the separate pass: bitwise the same field and
+    /// the same active rows, with 1 and 3 threads, between walls and in periodic boxes, with
+    /// and without a uniform force, over two steps (the second finds the rows of the first
+    /// to reset).
+    #[test]
+    fn fused_spreading_is_bitwise_the_separate_pass() {
+        for (size, periodic_z) in [
+            ([9, 7, 23], false),
+            ([6, 5, 9], true),
+            ([5, 4, 40], true),
+            ([16, 12, 10], false),
+        ] {
+            let g = Grid { size, periodic_z };
+            assert!(FusedSpread::applies(&g));
+            let mut rng = ChaCha8Rng::seed_from_u64(size.iter().product::<usize>() as u64);
+            let mut next = || rng.random::<f64>();
+            let mut steps = Vec::new();
+            for _ in 0..2 {
+                let (mut pos, mut frc) = (Vec::new(), Vec::new());
+                // Dense enough that most cells sum many contributions, of magnitudes that
+                // make the order of the sum show in the last bits.
+                for _ in 0..4000 {
+                    let z = if periodic_z {
+                        -5.0 + 20.0 * next()
+                    } else {
+                        2.0 + (size[2] as f64 - 5.0) * next()
+                    };
+                    pos.push([-10.0 + 30.0 * next(), 20.0 * next() - 3.0, z]);
+                    let scale = 10f64.powf(4.0 * next() - 2.0);
+                    frc.push([next() - 0.5, next() - 0.5, next() - 0.5].map(|v| v * scale));
+                }
+                steps.push((pos, frc));
+            }
+            for k in ALL {
+                for uniform in [None, Some([1e-3, -2e-4, 0.0])] {
+                    let run = |threads: usize, fused: bool| {
+                        let pool = rayon::ThreadPoolBuilder::new()
+                            .num_threads(threads)
+                            .build()
+                            .unwrap();
+                        let mut field = ForceField::new(size[0], size[1], size[2]);
+                        field.set_uniform(uniform);
+                        let mut buf = SpreadBuffers::default();
+                        let window = RowWindow::whole(&g);
+                        pool.install(|| {
+                            for (pos, frc) in &steps {
+                                if fused {
+                                    FusedSpread::prepare(&mut buf, &g, k, pos, frc, &mut field);
+                                    let rows = FusedSpread::view(&buf, &g, k);
+                                    field.fill_active_rows(size[1], &rows);
+                                } else {
+                                    spread_afresh(&mut buf, &g, k, pos, frc, &mut field, &window);
+                                }
+                            }
+                        });
+                        field
+                    };
+                    let reference = run(1, false);
+                    for (threads, fused) in [(1, true), (3, true), (3, false)] {
+                        let f = run(threads, fused);
+                        for c in 0..size.iter().product::<usize>() {
+                            let (a, b) = (f.get(c), reference.get(c));
+                            for d in 0..3 {
+                                assert_eq!(
+                                    a[d].to_bits(),
+                                    b[d].to_bits(),
+                                    "{k:?} {size:?} {uniform:?} threads {threads} fused {fused}: cell {c}"
+                                );
+                            }
+                            assert_eq!(
+                                f.row_active(c / size[0]),
+                                reference.row_active(c / size[0])
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        // Where the separate pass's one slab holds the whole periodic box, the orders differ.
+        assert!(!FusedSpread::applies(&Grid {
+            size: [5, 4, 3],
+            periodic_z: true
+        }));
     }
 }

@@ -153,6 +153,7 @@ pub fn build(l: &Loaded, d: &Derived, base: &Path) -> Result<Coupled> {
     let mut sys = Coupled::new(fluid, capsules, c.ibm.kernel, periodic_z);
     sys.viscous_move = c.ibm.viscous_move();
     sys.volume_constraint = c.ibm.volume_constraint;
+    sys.fused_spreading = c.ibm.fused_spreading;
     sys.contact = crate::contact::ContactParams {
         range: c.contact.range,
         strength: c.contact.strength * sys.capsules.params().k_s,

@@ -68,6 +68,10 @@ pub struct State {
     /// semi-implicit move with `ibm.self_mobility_scale`'s default, as a run from a
     /// configuration gets it).
     pub viscous_move: ViscousMove,
+    /// Whether the serial body spreads the forces inside the fluid's sweep
+    /// ([`ibm::FusedSpread`], `ibm.fused_spreading`, on by default) instead of in a pass of
+    /// its own before it; bitwise the same results.
+    pub fused_spreading: bool,
     /// Whether every move is corrected to keep each capsule's reference volume
     /// (`ibm.volume_constraint`, [`crate::membrane::self_mobility::constrain_volume`]).
     pub volume_constraint: bool,
@@ -191,7 +195,7 @@ impl Coupled {
         let body: Box<dyn Phases> =
             match distributed::Distributed::new(crate::parallel::world(), &*fluid, &counts) {
                 Some(d) => Box::new(d),
-                None => Box::new(serial::Serial),
+                None => Box::new(serial::Serial::default()),
             };
         let state = State {
             fluid,
@@ -208,6 +212,7 @@ impl Coupled {
             contact_stats: ContactStats::default(),
             spread_buffers: ibm::SpreadBuffers::default(),
             viscous_move: crate::config::Ibm::default().viscous_move(),
+            fused_spreading: true,
             volume_constraint: false,
             mobility: Vec::new(),
             displacement: Vec::new(),

@@ -3,10 +3,14 @@
 
 use super::{Phases, State};
 use crate::contact::contact_forces;
-use crate::ibm::WallError;
+use crate::ibm::{FusedSpread, WallError};
 
 /// Every capsule, the whole lattice, one process.
-pub struct Serial;
+#[derive(Debug, Default)]
+pub struct Serial {
+    /// This step's spreading is fused into the fluid step ([`State::fused_spreading`]).
+    fused: bool,
+}
 
 impl Phases for Serial {
     fn begin(&mut self, s: &mut State) -> Result<f64, WallError> {
@@ -31,13 +35,35 @@ impl Phases for Serial {
     }
 
     fn spread(&mut self, s: &mut State) {
-        s.fluid.spread(
-            &mut s.spread_buffers,
-            &s.grid,
-            s.kernel,
-            s.capsules.positions(),
-            &s.forces,
-        );
+        self.fused = s.fused_spreading && FusedSpread::applies(&s.grid);
+        if self.fused {
+            // only the buckets and the rows they reach: the forces go in during the sweep
+            FusedSpread::prepare(
+                &mut s.spread_buffers,
+                &s.grid,
+                s.kernel,
+                s.capsules.positions(),
+                &s.forces,
+                s.fluid.force_field(),
+            );
+        } else {
+            s.fluid.spread(
+                &mut s.spread_buffers,
+                &s.grid,
+                s.kernel,
+                s.capsules.positions(),
+                &s.forces,
+            );
+        }
+    }
+
+    fn fluid(&mut self, s: &mut State) {
+        if self.fused {
+            let rows = FusedSpread::view(&s.spread_buffers, &s.grid, s.kernel);
+            s.fluid.step_filling(&rows);
+        } else {
+            s.fluid.step();
+        }
     }
 
     fn interpolate(&mut self, s: &mut State) -> f64 {
