@@ -322,18 +322,36 @@ def run(
 
 
 def resume(
-    dir: str, threads: Optional[int] = None, *, quiet: bool = True, progress: bool = True
+    dir: str,
+    threads: Optional[int] = None,
+    *,
+    quiet: bool = True,
+    progress: bool = True,
+    steps: Optional[int] = None,
+    duration: Optional[float] = None,
 ) -> Run:
     """Continues the run in ``dir`` from its newest valid checkpoint to its end, as ``capsflow
-    resume DIR`` does (bitwise the result of an uninterrupted run); returns the :class:`Run`."""
+    resume DIR`` does (bitwise the result of an uninterrupted run); returns the :class:`Run`.
+    With ``steps`` or ``duration`` (in t*) the run goes on to that end instead of its own,
+    also after it finished, as ``capsflow resume DIR --steps N / --duration T`` does."""
     dir = os.fspath(dir)
-    if os.path.exists(os.path.join(dir, "summary.json")):
+    if steps is not None and duration is not None:
+        raise ValueError("give at most one of steps and duration")
+    extend = steps is not None or duration is not None
+    if not extend and os.path.exists(os.path.join(dir, "summary.json")):
         # written only at a run's end: finished, nothing to continue (as `capsflow resume`)
         return Run(dir)
     if not os.path.exists(os.path.join(dir, "capsules.csv")):
         # a fluid-only run: the command line's resume, in this process
-        _native.cli_main(["capsflow", "resume", dir] + (["--quiet"] if quiet else []))
+        args = ["capsflow", "resume", dir] + (["--quiet"] if quiet else [])
+        if steps is not None:
+            args += ["--steps", str(steps)]
+        if duration is not None:
+            args += ["--duration", repr(float(duration))]
+        _native.cli_main(args)
         return Run(dir)
-    session = _native.Session.resume(dir, threads=threads, quiet=quiet)
+    session = _native.Session.resume(
+        dir, threads=threads, quiet=quiet, steps=steps, duration=duration
+    )
     drive(session, progress=progress)
     return Run(dir)

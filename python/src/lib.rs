@@ -17,7 +17,7 @@ use capsflow::config::{ConfigError, Loaded};
 use capsflow::sim::driver::{Outcome, RunOptions};
 use capsflow::sim::session::Session as RunSession;
 use capsflow::sim::stability::Instability;
-use pyo3::exceptions::{PyKeyboardInterrupt, PyRuntimeError};
+use pyo3::exceptions::{PyKeyboardInterrupt, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 use std::path::{Path, PathBuf};
@@ -378,16 +378,31 @@ impl Session {
     }
 
     /// Continues the run in `dir` from `checkpoint` (a file) or its newest valid checkpoint,
-    /// as `capsflow resume` does.
+    /// as `capsflow resume` does; with `steps` or `duration` (t*), on to that end instead of
+    /// the run's own (also after it finished), as `capsflow resume --steps/--duration`.
     #[staticmethod]
-    #[pyo3(signature = (dir, checkpoint=None, threads=None, quiet=true))]
+    #[pyo3(signature = (dir, checkpoint=None, threads=None, quiet=true, steps=None, duration=None))]
+    #[allow(clippy::too_many_arguments)]
     fn resume(
         py: Python<'_>,
         dir: String,
         checkpoint: Option<String>,
         threads: Option<usize>,
         quiet: bool,
+        steps: Option<u64>,
+        duration: Option<f64>,
     ) -> PyResult<Self> {
+        use capsflow::sim::driver::RunLength;
+        let length = match (steps, duration) {
+            (Some(_), Some(_)) => {
+                return Err(PyValueError::new_err(
+                    "give at most one of steps and duration",
+                ))
+            }
+            (Some(n), None) => Some(RunLength::Steps(n)),
+            (None, Some(t)) => Some(RunLength::Duration(t)),
+            (None, None) => None,
+        };
         detached(py, move || {
             let pool = pool(threads)?;
             let opts = RunOptions {
@@ -395,7 +410,12 @@ impl Session {
                 ..Default::default()
             };
             let s = pool.install(|| {
-                RunSession::resume(Path::new(&dir), checkpoint.as_deref().map(Path::new), opts)
+                RunSession::resume(
+                    Path::new(&dir),
+                    checkpoint.as_deref().map(Path::new),
+                    opts,
+                    length,
+                )
             })?;
             Ok(Self {
                 inner: Mutex::new(s),

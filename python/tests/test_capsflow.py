@@ -153,6 +153,21 @@ def test_checkpoint_resume_round_trip(cli_run, tmp_path):
     assert sorted(os.listdir(ck))[-1] == "ckpt_000000000120.bin"
 
 
+def test_a_finished_run_extended_by_resume(cli_run, tmp_path):
+    """A finished 0.1 t* run taken on to 0.2 t* by resume(duration=) is the 0.2 t* run."""
+    out = str(tmp_path / "extend")
+    short = dict(SHORT, **{"run.duration": 0.1})
+    capsflow.run(QUICK, out=out, threads=2, progress=False, **short)
+    assert capsflow.load(out).summary["steps"] == 60
+    with pytest.raises(ValueError, match="at most one"):
+        capsflow.resume(out, steps=200, duration=0.3)
+    with pytest.raises(capsflow.CapsflowError, match="cannot be shortened"):
+        capsflow.resume(out, duration=0.05)
+    run = capsflow.resume(out, threads=1, progress=False, duration=0.2)
+    assert run.summary["steps"] == 120
+    same_outputs(cli_run, out)
+
+
 def test_stop_and_cli_resume(cli_run, tmp_path):
     """A simulation stopped early (as by Ctrl-C) continues with `capsflow resume`."""
     out = str(tmp_path / "stop")

@@ -503,6 +503,49 @@ pub fn extend_config(config: &str, length: RunLength) -> Result<String> {
     toml::to_string(&table).context("serialising the extended configuration")
 }
 
+/// The configuration a run resumes with: the checkpoint's, or with `length` its `[run]`
+/// ending there instead ([`extend_config`]; then `ck.config` is updated, so that the
+/// checkpoints to come carry it, and so is `dir/config.resolved.toml`). The new end must lie
+/// after the checkpoint's step.
+pub fn checkpoint_config(
+    dir: &Path,
+    path: &Path,
+    ck: &mut Checkpoint,
+    length: Option<RunLength>,
+    opts: &RunOptions,
+) -> Result<crate::config::Loaded> {
+    if let Some(length) = length {
+        ck.config = extend_config(&ck.config, length)?;
+    }
+    let loaded = crate::config::parse(
+        &ck.config,
+        &format!("the configuration in {}", path.display()),
+        &[],
+    )
+    .map_err(|e| match length {
+        Some(_) => anyhow::anyhow!("--steps/--duration: {e}"),
+        None => anyhow::Error::from(e),
+    })?;
+    if length.is_some() {
+        let d = crate::units::Derived::from_config(&loaded.config);
+        anyhow::ensure!(
+            d.steps > ck.step,
+            "--steps/--duration: the new end (step {}) must lie after the checkpoint's step \
+             {}; a run cannot be shortened",
+            d.steps,
+            ck.step
+        );
+        if crate::parallel::is_root() {
+            // the folder describes the run as it now goes on
+            crate::sim::write_resolved(dir, &loaded, &d)?;
+            if !opts.quiet {
+                eprintln!("extending the run to step {}", d.steps);
+            }
+        }
+    }
+    Ok(loaded)
+}
+
 /// `capsflow resume DIR`: continues the run of `dir` from its newest valid checkpoint to the end.
 pub fn resume(dir: &Path, opts: &RunOptions) -> Result<Outcome> {
     resume_to(dir, opts, None)
@@ -518,35 +561,7 @@ pub fn resume_to(dir: &Path, opts: &RunOptions, length: Option<RunLength>) -> Re
     if !opts.quiet {
         eprintln!("resuming from {} (step {})", path.display(), ck.step);
     }
-    if let Some(length) = length {
-        ck.config = extend_config(&ck.config, length)?;
-    }
-    let loaded = crate::config::parse(
-        &ck.config,
-        &format!("the configuration in {}", path.display()),
-        &[],
-    )
-    .map_err(|e| match length {
-        Some(_) => anyhow::anyhow!("--steps/--duration: {e}"),
-        None => anyhow::Error::from(e),
-    })?;
-    if length.is_some() {
-        let steps = crate::units::Derived::from_config(&loaded.config).steps;
-        anyhow::ensure!(
-            steps > ck.step,
-            "--steps/--duration: the new end (step {steps}) must lie after the checkpoint's \
-             step {}; a run cannot be shortened",
-            ck.step
-        );
-        if crate::parallel::is_root() {
-            // the folder describes the run as it now goes on
-            let d = crate::units::Derived::from_config(&loaded.config);
-            crate::sim::write_resolved(dir, &loaded, &d)?;
-            if !opts.quiet {
-                eprintln!("extending the run to step {steps}");
-            }
-        }
-    }
+    let loaded = checkpoint_config(dir, &path, &mut ck, length, opts)?;
     // a finished run stays as it is: nothing to continue, and its outputs (and wall-clock
     // time) are not rewritten
     let steps = crate::units::Derived::from_config(&loaded.config).steps;

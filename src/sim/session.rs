@@ -41,21 +41,22 @@ impl Session {
 
     /// Continues the run in `dir` from the checkpoint `checkpoint` (a file), or without one
     /// from the run's newest valid checkpoint, as `capsflow resume` does; the outputs in
-    /// `dir` are cut back to the checkpoint's step and continued.
-    pub fn resume(dir: &Path, checkpoint: Option<&Path>, opts: RunOptions) -> Result<Self> {
-        let (path, ck) = match checkpoint {
+    /// `dir` are cut back to the checkpoint's step and continued. With `length`, the run goes
+    /// on to that end instead of its own, as `capsflow resume --steps/--duration` does.
+    pub fn resume(
+        dir: &Path,
+        checkpoint: Option<&Path>,
+        opts: RunOptions,
+        length: Option<driver::RunLength>,
+    ) -> Result<Self> {
+        let (path, mut ck) = match checkpoint {
             Some(p) => (
                 p.to_path_buf(),
                 Checkpoint::read(p).with_context(|| format!("reading {}", p.display()))?,
             ),
             None => driver::find_checkpoint(dir)?,
         };
-        let loaded = crate::config::parse(
-            &ck.config,
-            &format!("the configuration in {}", path.display()),
-            &[],
-        )
-        .map_err(anyhow::Error::from)?;
+        let loaded = driver::checkpoint_config(dir, &path, &mut ck, length, &opts)?;
         anyhow::ensure!(
             loaded.config.capsule.is_some(),
             "{} holds a run without capsules; the stepping API needs [capsule]",
