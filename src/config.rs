@@ -286,7 +286,7 @@ pub struct Ibm {
     /// collided (`true`, the default; [`crate::ibm::FusedSpread`]), or in a pass of its own
     /// before the fluid step (`false`). Bitwise the same results; the fused way saves the
     /// force field's round trip through memory (docs/performance.md). Distributed runs
-    /// always spread in a pass of their own.
+    /// spread in a pass of their own (into the rows of each rank's block).
     #[serde(default = "default_true")]
     pub fused_spreading: bool,
 }
