@@ -351,16 +351,13 @@ fn dense_suspension_is_thread_independent_and_stays_apart() {
 
 /// The issue's stress test, at the reduced size of `examples/dense_small.toml` (85 capsules of
 /// R = 5 at φ = 0.4 in 48³): Ca = 1, Bq = 50 for 10 t* without an overlap, NaN or a volume
-/// error above 0.5 %. About 30 000 coupled steps: tens of minutes on two cores.
+/// error above 0.5 %. 30 000 coupled steps: about 40 min on one core.
 ///
-/// What it takes (measurements in `src/units.rs` and docs/reproduce.md): the 3-point kernel,
-/// whose wider support damps the node-scale membrane oscillation that the two-point kernel
-/// lets grow in dense suspensions (with it the run stops at 3 t*), with the automatic Maxwell
-/// spring of capsules that touch, 0.03 μ (E_M = 18 k_S, t_M γ̇ = 2.8: a viscoelastic rather
-/// than a converged viscous membrane at this Re); and a volume modulus above the default: the
-/// IB membrane is porous, and capsules squeezed by their neighbours lose volume steadily
-/// (k_V = 500 k_S/R here). Measured 2026-12-15: min gap 0.90, max volume error 0.26 %,
-/// μ_r = 3.200 ± 0.028 (stresslets) and 3.227 ± 0.031 (walls), Σv/Σp = 0.89.
+/// What it takes (docs/validation.md §6): the semi-implicit move at its default scale with
+/// the automatic spring (t_M γ̇ = 0.05), the 3-point kernel, and the volume constraint.
+/// With the two-point kernel the case stops at 1.95 t* (5.65 t* at scale 256): the
+/// node-scale mode of the viscous tension that the narrow stencil barely couples to the
+/// fluid.
 #[test]
 #[ignore]
 fn dense_viscous_suspension_survives_ten_capillary_times() {
@@ -381,7 +378,7 @@ fn dense_viscous_suspension_survives_ten_capillary_times() {
             "--set",
             "ibm.kernel=\"peskin3\"",
             "--set",
-            "capsule.volume_modulus=500",
+            "ibm.volume_constraint=true",
             "--set",
             "run.duration=10",
             "--set",
@@ -401,4 +398,64 @@ fn dense_viscous_suspension_survives_ten_capillary_times() {
     assert!(c.values().all(|col| col.iter().all(|v| !v.is_nan())));
     assert!(min_gap > 0.1, "membranes came within {min_gap}");
     assert!(vol < 5e-3, "volume error {vol}");
+}
+
+/// Issue 17 item 2 at the paper's Re with its two-point kernel, at the reduced size of
+/// `examples/dense_small.toml`: Ca = 0.1, Bq = 50, Re = 0.01, 20 t* (30 000 steps, about
+/// 25 min on one core) without an overlap, NaN or a volume error above 0.5 %. It takes the
+/// self-mobility scale 256 and the volume constraint: at the default scale 64 the case stops
+/// at 4.7 t* (docs/validation.md §6).
+#[test]
+#[ignore]
+fn dense_viscous_suspension_at_the_papers_reynolds_number_runs_twenty_capillary_times() {
+    let dir = tmpdir("susp", "phi04_re001");
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/dense_small.toml"),
+    )
+    .unwrap();
+    let out = run(
+        &dir,
+        "phi04",
+        &text,
+        &[
+            "--set",
+            "capsule.capillary=0.1",
+            "--set",
+            "capsule.boussinesq=50",
+            "--set",
+            "flow.reynolds=0.01",
+            "--set",
+            "ibm.self_mobility_scale=256",
+            "--set",
+            "ibm.volume_constraint=true",
+            "--set",
+            "run.duration=20",
+            "--set",
+            "run.vtk_every=0",
+            "--set",
+            "run.output_every=0.1",
+        ],
+    );
+    let c = csv(&out.join("suspension.csv"));
+    let min_gap = c["min_gap"].iter().copied().fold(f64::INFINITY, f64::min);
+    let vol = c["max_volume_error"].iter().copied().fold(0.0, f64::max);
+    let n = c["time"].len();
+    eprintln!(
+        "φ = 0.4, Ca = 0.1, Bq = 50, Re = 0.01, 20 t*: min gap {min_gap:.3}, max volume error {vol:.2e}, mu_r {:.3} (stresslets) {:.3} (walls), <D> {:.4}",
+        c["mu_r_stresslet"][n - 1], c["mu_r_wall"][n - 1], c["mean_D"][n - 1]
+    );
+    assert!(c.values().all(|col| col.iter().all(|v| !v.is_nan())));
+    assert_eq!(
+        c["time"][n - 1].round(),
+        20.0,
+        "the run did not reach 20 t*"
+    );
+    assert!(min_gap > 0.1, "membranes came within {min_gap}");
+    assert!(vol < 5e-3, "volume error {vol}");
+    // the two viscosities of the paper's definition agree at this Re
+    let (a, b) = (c["mu_r_stresslet"][n - 1], c["mu_r_wall"][n - 1]);
+    assert!(
+        (a - b).abs() < 0.02 * b,
+        "μ_r {a} (stresslets) against {b} (walls)"
+    );
 }
