@@ -353,11 +353,13 @@ fn dense_suspension_is_thread_independent_and_stays_apart() {
 /// R = 5 at φ = 0.4 in 48³): Ca = 1, Bq = 50 for 10 t* without an overlap, NaN or a volume
 /// error above 0.5 %. 30 000 coupled steps: about 40 min on one core.
 ///
-/// What it takes (docs/validation.md §6): the semi-implicit move at its default scale with
-/// the automatic spring (t_M γ̇ = 0.05), the 3-point kernel, and the volume constraint.
-/// With the two-point kernel the case stops at 1.95 t* (5.65 t* at scale 256): the
-/// node-scale mode of the viscous tension that the narrow stencil barely couples to the
-/// fluid.
+/// **It fails today** (issue 17 item 2 is open): with the semi-implicit move at its default
+/// scale, the automatic spring (t_M γ̇ = 0.05), the 3-point kernel and the volume constraint
+/// the run stops at 5.1 t* (measured 2026-12-21). With the two-point kernel it stops at
+/// 1.95 t*, and at 5.65 t* at scale 256. In each case the stop is the node-scale mode of the
+/// viscous tension (docs/validation.md §6). Earlier versions of this test passed with an
+/// elastically stiffened membrane (the explicit move at a capped spring, t_M γ̇ = 2.8), which
+/// is not Bq = 50.
 #[test]
 #[ignore]
 fn dense_viscous_suspension_survives_ten_capillary_times() {
