@@ -363,35 +363,17 @@ fn dense_suspension_is_thread_independent_and_stays_apart() {
 #[test]
 #[ignore]
 fn dense_viscous_suspension_survives_ten_capillary_times() {
-    let dir = tmpdir("susp", "phi04");
-    let text = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/dense_small.toml"),
-    )
-    .unwrap();
-    let out = run(
-        &dir,
+    let (c, out) = dense_small(
         "phi04",
-        &text,
         &[
-            "--set",
             "capsule.capillary=1.0",
-            "--set",
             "capsule.boussinesq=50",
-            "--set",
             "ibm.kernel=\"peskin3\"",
-            "--set",
             "ibm.volume_constraint=true",
-            "--set",
             "run.duration=10",
-            "--set",
-            "run.vtk_every=0",
-            "--set",
-            "run.output_every=0.1",
         ],
     );
-    let c = csv(&out.join("suspension.csv"));
-    let min_gap = c["min_gap"].iter().copied().fold(f64::INFINITY, f64::min);
-    let vol = c["max_volume_error"].iter().copied().fold(0.0, f64::max);
+    let (min_gap, vol) = (min_gap(&c), max_volume_error(&c));
     let s = summary(&out);
     eprintln!(
         "φ = 0.4, Ca = 1, Bq = 50, 10 t*: min gap {min_gap:.3}, max volume error {vol:.2e}, mu_r {} ± {}, mu_r_wall {} ± {}, <D> {}, Σv/Σp {}",
@@ -402,6 +384,39 @@ fn dense_viscous_suspension_survives_ten_capillary_times() {
     assert!(vol < 5e-3, "volume error {vol}");
 }
 
+/// `examples/dense_small.toml` run with the `--set` overrides `sets` (rows every 0.1 t*, no
+/// snapshots) into a fresh folder `name`; its suspension.csv by column, and the folder.
+fn dense_small(
+    name: &str,
+    sets: &[&str],
+) -> (
+    std::collections::HashMap<String, Vec<f64>>,
+    std::path::PathBuf,
+) {
+    let dir = tmpdir("susp", name);
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/dense_small.toml"),
+    )
+    .unwrap();
+    let mut args = Vec::new();
+    for s in sets
+        .iter()
+        .chain(&["run.vtk_every=0", "run.output_every=0.1"])
+    {
+        args.extend(["--set", s]);
+    }
+    let out = run(&dir, name, &text, &args);
+    (csv(&out.join("suspension.csv")), out)
+}
+
+fn min_gap(c: &std::collections::HashMap<String, Vec<f64>>) -> f64 {
+    c["min_gap"].iter().copied().fold(f64::INFINITY, f64::min)
+}
+
+fn max_volume_error(c: &std::collections::HashMap<String, Vec<f64>>) -> f64 {
+    c["max_volume_error"].iter().copied().fold(0.0, f64::max)
+}
+
 /// Issue 17 item 2 at the paper's Re with its two-point kernel, at the reduced size of
 /// `examples/dense_small.toml`: Ca = 0.1, Bq = 50, Re = 0.01, 20 t* (30 000 steps, about
 /// 25 min on one core) without an overlap, NaN or a volume error above 0.5 %. It takes the
@@ -410,37 +425,18 @@ fn dense_viscous_suspension_survives_ten_capillary_times() {
 #[test]
 #[ignore]
 fn dense_viscous_suspension_at_the_papers_reynolds_number_runs_twenty_capillary_times() {
-    let dir = tmpdir("susp", "phi04_re001");
-    let text = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/dense_small.toml"),
-    )
-    .unwrap();
-    let out = run(
-        &dir,
-        "phi04",
-        &text,
+    let (c, _) = dense_small(
+        "phi04_re001",
         &[
-            "--set",
             "capsule.capillary=0.1",
-            "--set",
             "capsule.boussinesq=50",
-            "--set",
             "flow.reynolds=0.01",
-            "--set",
             "ibm.self_mobility_scale=256",
-            "--set",
             "ibm.volume_constraint=true",
-            "--set",
             "run.duration=20",
-            "--set",
-            "run.vtk_every=0",
-            "--set",
-            "run.output_every=0.1",
         ],
     );
-    let c = csv(&out.join("suspension.csv"));
-    let min_gap = c["min_gap"].iter().copied().fold(f64::INFINITY, f64::min);
-    let vol = c["max_volume_error"].iter().copied().fold(0.0, f64::max);
+    let (min_gap, vol) = (min_gap(&c), max_volume_error(&c));
     let n = c["time"].len();
     eprintln!(
         "φ = 0.4, Ca = 0.1, Bq = 50, Re = 0.01, 20 t*: min gap {min_gap:.3}, max volume error {vol:.2e}, mu_r {:.3} (stresslets) {:.3} (walls), <D> {:.4}",
