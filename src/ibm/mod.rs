@@ -827,6 +827,30 @@ mod tests {
 
     const ALL: [KernelKind; 3] = KernelKind::ALL;
 
+    /// `n` nodes at random unwrapped positions (x and y beyond the box on both sides, z
+    /// between the walls or anywhere in a periodic box) with random forces whose magnitudes
+    /// spread over `decades` decades.
+    fn random_nodes(
+        rng: &mut ChaCha8Rng,
+        g: &Grid,
+        n: usize,
+        decades: f64,
+    ) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
+        let mut next = || rng.random::<f64>();
+        let (mut pos, mut frc) = (Vec::new(), Vec::new());
+        for _ in 0..n {
+            let z = if g.periodic_z {
+                -5.0 + 20.0 * next()
+            } else {
+                2.0 + (g.size[2] as f64 - 5.0) * next()
+            };
+            pos.push([-10.0 + 30.0 * next(), 20.0 * next() - 3.0, z]);
+            let scale = 10f64.powf(decades * (next() - 0.5));
+            frc.push([next() - 0.5, next() - 0.5, next() - 0.5].map(|v| v * scale));
+        }
+        (pos, frc)
+    }
+
     fn grid() -> Grid {
         Grid {
             size: [7, 6, 9],
@@ -921,19 +945,7 @@ mod tests {
             ([5, 4, 3], true),
         ] {
             let g = Grid { size, periodic_z };
-            let mut pos = Vec::new();
-            let mut frc = Vec::new();
-            let mut rng = ChaCha8Rng::seed_from_u64(7);
-            let mut next = || rng.random::<f64>();
-            for _ in 0..500 {
-                let z = if periodic_z {
-                    -5.0 + 20.0 * next()
-                } else {
-                    2.0 + (size[2] as f64 - 5.0) * next()
-                };
-                pos.push([-10.0 + 30.0 * next(), 20.0 * next(), z]);
-                frc.push([next() - 0.5, next() - 0.5, next() - 0.5]);
-            }
+            let (pos, frc) = random_nodes(&mut ChaCha8Rng::seed_from_u64(7), &g, 500, 0.0);
             for k in ALL {
                 let run = |threads: usize| {
                     let pool = rayon::ThreadPoolBuilder::new()
@@ -981,24 +993,11 @@ mod tests {
             let g = Grid { size, periodic_z };
             assert!(FusedSpread::applies(&g));
             let mut rng = ChaCha8Rng::seed_from_u64(size.iter().product::<usize>() as u64);
-            let mut next = || rng.random::<f64>();
-            let mut steps = Vec::new();
-            for _ in 0..2 {
-                let (mut pos, mut frc) = (Vec::new(), Vec::new());
-                // Dense enough that most cells sum many contributions, of magnitudes that
-                // make the order of the sum show in the last bits.
-                for _ in 0..4000 {
-                    let z = if periodic_z {
-                        -5.0 + 20.0 * next()
-                    } else {
-                        2.0 + (size[2] as f64 - 5.0) * next()
-                    };
-                    pos.push([-10.0 + 30.0 * next(), 20.0 * next() - 3.0, z]);
-                    let scale = 10f64.powf(4.0 * next() - 2.0);
-                    frc.push([next() - 0.5, next() - 0.5, next() - 0.5].map(|v| v * scale));
-                }
-                steps.push((pos, frc));
-            }
+            // Dense enough that most cells sum many contributions, of magnitudes (four
+            // decades) that make the order of the sum show in the last bits.
+            let steps: Vec<_> = (0..2)
+                .map(|_| random_nodes(&mut rng, &g, 4000, 4.0))
+                .collect();
             for k in ALL {
                 for uniform in [None, Some([1e-3, -2e-4, 0.0])] {
                     let run = |threads: usize, fused: bool| {

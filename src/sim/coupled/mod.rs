@@ -195,7 +195,7 @@ impl Coupled {
         let body: Box<dyn Phases> =
             match distributed::Distributed::new(crate::parallel::world(), &*fluid, &counts) {
                 Some(d) => Box::new(d),
-                None => Box::new(serial::Serial::default()),
+                None => Box::new(serial::Serial),
             };
         let state = State {
             fluid,

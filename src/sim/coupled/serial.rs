@@ -6,10 +6,12 @@ use crate::contact::contact_forces;
 use crate::ibm::{FusedSpread, WallError};
 
 /// Every capsule, the whole lattice, one process.
-#[derive(Debug, Default)]
-pub struct Serial {
-    /// This step's spreading is fused into the fluid step ([`State::fused_spreading`]).
-    fused: bool,
+pub struct Serial;
+
+/// Whether the spreading goes into the fluid step ([`State::fused_spreading`], where the
+/// lattice allows it): the same answer in [`Phases::spread`] and [`Phases::fluid`].
+fn fused(s: &State) -> bool {
+    s.fused_spreading && FusedSpread::applies(&s.grid)
 }
 
 impl Phases for Serial {
@@ -35,8 +37,7 @@ impl Phases for Serial {
     }
 
     fn spread(&mut self, s: &mut State) {
-        self.fused = s.fused_spreading && FusedSpread::applies(&s.grid);
-        if self.fused {
+        if fused(s) {
             // only the buckets and the rows they reach: the forces go in during the sweep
             FusedSpread::prepare(
                 &mut s.spread_buffers,
@@ -58,7 +59,7 @@ impl Phases for Serial {
     }
 
     fn fluid(&mut self, s: &mut State) {
-        if self.fused {
+        if fused(s) {
             let rows = FusedSpread::view(&s.spread_buffers, &s.grid, s.kernel);
             s.fluid.step_filling(&rows);
         } else {
