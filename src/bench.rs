@@ -161,6 +161,115 @@ pub fn bench_fluid<S: Storage>(
     }
 }
 
+/// Result of `capsflow bench --device gpu`: the fluid step on an OpenCL device against the
+/// device's own copy-kernel bandwidth, measured in the same process.
+#[cfg(feature = "gpu")]
+#[derive(Debug, Clone, Serialize)]
+pub struct GpuFluidBench {
+    pub device: String,
+    pub size: [usize; 3],
+    pub precision: String,
+    pub steps: usize,
+    pub ms_per_step: f64,
+    pub mlups: f64,
+    /// The copy kernel's bandwidth (read + write counted), GB/s.
+    pub bandwidth_gbs: f64,
+    /// Two lattices, pull: each population read once and written once.
+    pub bytes_per_cell: usize,
+    pub roofline_mlups: f64,
+    pub roofline_ratio: f64,
+    /// The same steps without any force, and the forced step over it.
+    pub force_free_ms_per_step: f64,
+    pub forced_over_force_free: f64,
+}
+
+/// Times `steps` fluid steps on the GPU (force on every row, moving walls) after 4 untimed
+/// ones, then force-free, against a copy kernel over 512 MB (or a quarter of what the
+/// lattice allocates, whichever is less) in the same process.
+#[cfg(feature = "gpu")]
+pub fn bench_fluid_gpu<S: crate::gpu::GpuStorage>(
+    size: [usize; 3],
+    steps: usize,
+) -> Result<GpuFluidBench, String> {
+    use crate::solver::FluidSolver;
+    let uw = 1e-3;
+    let dev = crate::gpu::GpuDevice::open()?;
+    let mut fl = crate::gpu::GpuFluid::<S>::new(
+        dev.clone(),
+        size,
+        1.0,
+        ZBoundary::Walls {
+            bottom: [-uw, 0.0, 0.0],
+            top: [uw, 0.0, 0.0],
+        },
+    )?;
+    fl.init_couette(2.0 * uw / size[2] as f64);
+    let cells = size[0] * size[1] * size[2];
+    let lattice_mb = (2 * crate::lattice::Q * cells * S::BYTES) >> 20;
+    let bandwidth_gbs = dev.copy_bandwidth((lattice_mb / 4).clamp(16, 512), 5)?;
+    let time = |fl: &mut crate::gpu::GpuFluid<S>| -> Result<f64, String> {
+        for _ in 0..4 {
+            fl.step();
+        }
+        fl.finish()?;
+        let t = Instant::now();
+        for _ in 0..steps {
+            fl.step();
+        }
+        fl.finish()?;
+        Ok(t.elapsed().as_secs_f64() / steps.max(1) as f64)
+    };
+    fl.force_field().set_uniform(Some([1e-9, 0.0, 0.0]));
+    let forced = time(&mut fl)?;
+    fl.force_field().set_uniform(None);
+    let free = time(&mut fl)?;
+    let bytes_per_cell = 2 * crate::lattice::Q * S::BYTES;
+    let mlups = cells as f64 / forced / 1e6;
+    let roofline = bandwidth_gbs * 1e9 / bytes_per_cell as f64 / 1e6;
+    Ok(GpuFluidBench {
+        device: fl.device_name().to_string(),
+        size,
+        precision: S::NAME.to_string(),
+        steps,
+        ms_per_step: forced * 1e3,
+        mlups,
+        bandwidth_gbs,
+        bytes_per_cell,
+        roofline_mlups: roofline,
+        roofline_ratio: mlups / roofline,
+        force_free_ms_per_step: free * 1e3,
+        forced_over_force_free: forced / free,
+    })
+}
+
+#[cfg(feature = "gpu")]
+impl std::fmt::Display for GpuFluidBench {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        let [nx, ny, nz] = self.size;
+        writeln!(
+            f,
+            "GPU fluid step on {}: {nx}x{ny}x{nz}, {}, two lattices, {} steps",
+            self.device, self.precision, self.steps
+        )?;
+        writeln!(
+            f,
+            "  forced step      {:.3} ms  ({:.1} MLUPS)",
+            self.ms_per_step, self.mlups
+        )?;
+        writeln!(
+            f,
+            "  force-free step  {:.3} ms  (forced / force-free {:.3})",
+            self.force_free_ms_per_step, self.forced_over_force_free
+        )?;
+        writeln!(
+            f,
+            "  copy kernel      {:.1} GB/s -> roofline {:.1} MLUPS at {} B/cell",
+            self.bandwidth_gbs, self.roofline_mlups, self.bytes_per_cell
+        )?;
+        write!(f, "  MLUPS / roofline {:.3}", self.roofline_ratio)
+    }
+}
+
 /// Result of `capsflow bench --config`: the coupled step of a configuration against the bare
 /// fluid step of the same lattice, in one process.
 #[derive(Debug, Clone, Serialize)]

@@ -38,6 +38,22 @@ impl From<StreamingArg> for crate::fluid::Streaming {
     }
 }
 
+/// `--device`: where the fluid runs (the configuration's `domain.device`).
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+pub enum DeviceArg {
+    Cpu,
+    Gpu,
+}
+
+impl From<DeviceArg> for crate::config::Device {
+    fn from(d: DeviceArg) -> Self {
+        match d {
+            DeviceArg::Cpu => Self::Cpu,
+            DeviceArg::Gpu => Self::Gpu,
+        }
+    }
+}
+
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Run a simulation from a TOML configuration.
@@ -63,6 +79,9 @@ pub enum Command {
         /// Stop after this step with a checkpoint, as SIGTERM would (to split a run into jobs).
         #[arg(long, value_name = "STEP")]
         stop_at_step: Option<u64>,
+        /// Where the fluid runs, as `domain.device` (gpu: a build with `--features gpu`).
+        #[arg(long, value_enum)]
+        device: Option<DeviceArg>,
     },
     /// Continue the run in DIR from its newest valid checkpoint (bitwise the same as if it had
     /// not been interrupted, with any thread count).
@@ -85,6 +104,9 @@ pub enum Command {
         /// after it finished).
         #[arg(long, value_name = "T")]
         duration: Option<f64>,
+        /// Run the fluid on this device from here on (a checkpoint resumes on either).
+        #[arg(long, value_enum)]
+        device: Option<DeviceArg>,
     },
     /// Fit D(t/t*) of a finished run: fit.csv, summary.json, fit.png/svg.
     Fit {
@@ -115,6 +137,9 @@ pub enum Command {
         /// Only errors on the terminal.
         #[arg(long)]
         quiet: bool,
+        /// Where the points' fluid runs (`run --device` and `resume --device` of each point).
+        #[arg(long, value_enum)]
+        device: Option<DeviceArg>,
     },
     /// Draw the paper's figures (PNG and SVG) from DIR/summary.csv and the run folders of a sweep.
     Plot {
@@ -190,6 +215,10 @@ pub enum Command {
         /// (default: chosen automatically).
         #[arg(long, value_parser = parse_size)]
         blocks: Option<[usize; 3]>,
+        /// The fluid bench on this device (gpu: against the device's copy-kernel roofline);
+        /// with --config, where the fluid of the coupled step runs.
+        #[arg(long, value_enum)]
+        device: Option<DeviceArg>,
     },
 }
 
@@ -288,14 +317,20 @@ where
             quiet,
             strict,
             stop_at_step,
+            device,
         } => {
             init_threads(threads)?;
+            let mut set = set;
+            if let Some(d) = device {
+                set.push(device_override(d));
+            }
             let loaded = crate::config::load(&config, &set)?;
             crate::sim::driver::install_signal_handlers()?;
             let opts = RunOptions {
                 quiet,
                 stop_at: stop_at_step,
                 strict,
+                device: None,
             };
             let outcome = if loaded.config.capsule.is_some() {
                 let base = config.parent().map(PathBuf::from).unwrap_or_default();
@@ -312,6 +347,7 @@ where
             stop_at_step,
             steps,
             duration,
+            device,
         } => {
             init_threads(threads)?;
             crate::sim::driver::install_signal_handlers()?;
@@ -319,6 +355,7 @@ where
                 quiet,
                 stop_at: stop_at_step,
                 strict: false,
+                device: device.map(Into::into),
             };
             use crate::sim::driver::RunLength;
             let length = match (steps, duration) {
@@ -341,6 +378,7 @@ where
             jobs,
             threads,
             quiet,
+            device,
         } => {
             let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
             let opts = crate::sweep::SweepOptions {
@@ -351,6 +389,7 @@ where
                 jobs,
                 threads: threads.unwrap_or((cores / jobs.max(1)).max(1)),
                 quiet,
+                device: device.map(Into::into),
             };
             let report = crate::sweep::run_sweep(&file, &out, &opts)?;
             if let Some(s) = report.signal {
@@ -418,9 +457,14 @@ where
             steps,
             threads,
             json,
+            device,
             ..
         } => {
             init_threads(threads)?;
+            let mut set = set;
+            if let Some(d) = device {
+                set.push(device_override(d));
+            }
             let loaded = crate::config::load(&cfg, &set)?;
             anyhow::ensure!(
                 loaded.config.capsule.is_some(),
@@ -458,9 +502,17 @@ where
             threads,
             json,
             blocks,
+            device,
             ..
         } => {
             init_threads(threads)?;
+            if device == Some(DeviceArg::Gpu) {
+                anyhow::ensure!(
+                    crate::parallel::world().is_none(),
+                    "bench --device gpu runs in one process; start it without mpirun"
+                );
+                return bench_gpu_fluid(size, precision, steps, json);
+            }
             if let Some(comm) = crate::parallel::world() {
                 let r = match precision {
                     Precision::F64 => {
@@ -487,6 +539,33 @@ where
         }
     }
     Ok(())
+}
+
+/// `--set` of a `--device` choice.
+fn device_override(d: DeviceArg) -> String {
+    format!(
+        "domain.device=\"{}\"",
+        crate::config::Device::from(d).name()
+    )
+}
+
+/// `bench --device gpu` of the fluid step.
+#[cfg(feature = "gpu")]
+fn bench_gpu_fluid(size: [usize; 3], precision: Precision, steps: usize, json: bool) -> Result<()> {
+    let r = match precision {
+        Precision::F64 => crate::bench::bench_fluid_gpu::<f64>(size, steps),
+        Precision::F32 => crate::bench::bench_fluid_gpu::<f32>(size, steps),
+    }
+    .map_err(anyhow::Error::msg)?;
+    print_report(&r, json)
+}
+
+#[cfg(not(feature = "gpu"))]
+fn bench_gpu_fluid(_: [usize; 3], _: Precision, _: usize, _: bool) -> Result<()> {
+    anyhow::bail!(
+        "--device gpu needs capsflow built with its GPU backend: cargo build --release \
+         --features gpu (and an OpenCL driver)"
+    )
 }
 
 /// Prints a benchmark report: one JSON line, or its text ([`std::fmt::Display`]).

@@ -75,12 +75,36 @@ pub struct Domain {
     /// resume in either.
     #[serde(default = "default_streaming")]
     pub streaming: crate::fluid::Streaming,
+    /// Where the fluid runs ([`Device`]): `"cpu"` (the default) or `"gpu"`.
+    #[serde(default)]
+    pub device: Device,
     /// Distributed runs only: how many blocks the lattice is cut into along x, y and z,
     /// [1, b_y, b_z] with b_y · b_z the number of ranks (x is never split,
     /// [`crate::parallel::Blocks`]). Default: the split with the fewest halo cells.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub blocks: Option<[usize; 3]>,
 }
+/// Where the fluid step runs: on the CPU's cores, or on an OpenCL device (the GPU backend, a
+/// build with `--features gpu`; serial runs only). The results are the same to round-off, and
+/// checkpoints resume on either.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Device {
+    #[default]
+    Cpu,
+    Gpu,
+}
+
+impl Device {
+    /// The name used in configurations and reports (`"cpu"`, `"gpu"`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Device::Cpu => "cpu",
+            Device::Gpu => "gpu",
+        }
+    }
+}
+
 fn default_streaming() -> crate::fluid::Streaming {
     crate::fluid::Streaming::Aa
 }
@@ -956,6 +980,34 @@ mod tests {
                 && e.contains("line 4")
                 && e.contains("`two-lattice`")
                 && e.contains("`aa`"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn device_defaults_to_cpu_accepts_gpu_and_names_the_allowed_values() {
+        let l = parse(BASE, "t.toml", &[]).unwrap();
+        assert_eq!(l.config.domain.device, Device::Cpu);
+        let l = parse(BASE, "t.toml", &["domain.device=\"gpu\"".into()]).unwrap();
+        assert_eq!(l.config.domain.device, Device::Gpu);
+        let e = parse(BASE, "t.toml", &["domain.device=\"cuda\"".into()])
+            .unwrap_err()
+            .0;
+        assert!(
+            e.contains("domain.device") && e.contains("`cpu`") && e.contains("`gpu`"),
+            "{e}"
+        );
+    }
+
+    /// Without the GPU backend compiled in, a GPU run is refused with how to get one.
+    #[cfg(not(feature = "gpu"))]
+    #[test]
+    fn a_gpu_run_without_the_backend_says_how_to_build_it() {
+        let l = parse(BASE, "t.toml", &["domain.device=\"gpu\"".into()]).unwrap();
+        let d = crate::units::Derived::from_config(&l.config);
+        let e = crate::sim::build_fluid(&l, &d).err().unwrap().to_string();
+        assert!(
+            e.contains("--features gpu") && e.contains("domain.device"),
             "{e}"
         );
     }

@@ -47,6 +47,8 @@ pub mod cli;
 pub mod config;
 pub mod contact;
 pub mod fluid;
+#[cfg(feature = "gpu")]
+pub mod gpu;
 pub mod ibm;
 pub mod io;
 pub mod lattice;

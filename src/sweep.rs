@@ -483,6 +483,8 @@ pub struct SweepOptions {
     /// Worker threads of each point.
     pub threads: usize,
     pub quiet: bool,
+    /// Where the points' fluid runs (None: as their configurations say).
+    pub device: Option<crate::config::Device>,
 }
 
 /// What a sweep did.
@@ -719,9 +721,15 @@ fn spawn(sweep: &SweepFile, p: &Planned, opts: &SweepOptions) -> Result<std::pro
                 cmd.arg("--set").arg(o);
             }
             cmd.args(["--threads", &threads]);
+            if let Some(d) = opts.device {
+                cmd.args(["--device", d.name()]);
+            }
         }
         State::Interrupted => {
             cmd.arg("resume").arg(&p.dir).args(["--threads", &threads]);
+            if let Some(d) = opts.device {
+                cmd.args(["--device", d.name()]);
+            }
         }
         State::Unfitted | State::Done => {
             cmd.arg("fit").arg(&p.dir);

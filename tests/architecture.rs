@@ -15,8 +15,8 @@ const LAYERS: &[&[&str]] = &[
     &["ibm", "membrane"],
     // the fluid solver as the run and the immersed boundary see it
     &["solver"],
-    // transport and the distributed fluid
-    &["parallel"],
+    // the distributed fluid and the device fluid, both solvers
+    &["parallel", "gpu"],
     // formats, placement, build information
     &["io", "placement", "provenance"],
     // input and the one place lattice values are derived

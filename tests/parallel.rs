@@ -47,6 +47,7 @@ fn quiet(stop_at: Option<u64>) -> RunOptions {
         quiet: true,
         stop_at,
         strict: false,
+        device: None,
     }
 }
 

@@ -209,6 +209,7 @@ fn sweep(
             jobs,
             threads,
             quiet,
+            device: None,
         };
         let r = capsflow::sweep::run_sweep(Path::new(&file), Path::new(&out), &opts)?;
         Ok(serde_json::json!({

@@ -91,6 +91,18 @@ impl ForceField {
         }
     }
 
+    /// The force density of every cell, in index order (rows the kernel treats as inactive
+    /// may hold stale values: read it together with [`Self::row_active`]).
+    pub fn cells(&self) -> &[[f64; 3]] {
+        &self.f
+    }
+
+    /// Is the field its uniform part alone, with no row written since the last clear (so an
+    /// unchanged copy of it elsewhere needs no update)?
+    pub fn is_uniform_only(&self) -> bool {
+        self.touched.is_empty() && self.stale_rows.is_empty()
+    }
+
     /// The uniform part ([`Self::set_uniform`]).
     pub fn uniform(&self) -> Option<[f64; 3]> {
         self.uniform

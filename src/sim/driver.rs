@@ -39,6 +39,9 @@ pub struct RunOptions {
     pub stop_at: Option<u64>,
     /// Refuse a fresh run whose plan has warnings (`run --strict`, [`super::plan`]).
     pub strict: bool,
+    /// Run the fluid on this device instead of the configuration's `domain.device`
+    /// (`resume --device`; a checkpoint resumes on either).
+    pub device: Option<crate::config::Device>,
 }
 
 /// How a run ended.
@@ -517,7 +520,7 @@ pub fn checkpoint_config(
     if let Some(length) = length {
         ck.config = extend_config(&ck.config, length)?;
     }
-    let loaded = crate::config::parse(
+    let mut loaded = crate::config::parse(
         &ck.config,
         &format!("the configuration in {}", path.display()),
         &[],
@@ -526,6 +529,9 @@ pub fn checkpoint_config(
         Some(_) => anyhow::anyhow!("--steps/--duration: {e}"),
         None => anyhow::Error::from(e),
     })?;
+    if let Some(device) = opts.device {
+        loaded.config.domain.device = device;
+    }
     if length.is_some() {
         let d = crate::units::Derived::from_config(&loaded.config);
         anyhow::ensure!(

@@ -4,7 +4,7 @@
 use super::driver::{self, Outcome, RunOptions};
 use super::outputs::*;
 use super::{plan, stability};
-use crate::config::{BoundaryZ, Initial, Loaded};
+use crate::config::{BoundaryZ, Device, Initial, Loaded};
 use crate::fluid::ZBoundary;
 use crate::io::checkpoint::Checkpoint;
 use crate::parallel::is_root;
@@ -13,9 +13,10 @@ use crate::units::Derived;
 use anyhow::{Context, Result};
 use std::path::Path;
 
-/// Builds the fluid of a configuration, initialised as asked.
-pub fn build_fluid(l: &Loaded, d: &Derived) -> Box<dyn FluidSolver> {
-    build_fluid_on(l, d, None).expect("a serial fluid always builds")
+/// Builds the fluid of a configuration, initialised as asked (an error where its device is
+/// not available).
+pub fn build_fluid(l: &Loaded, d: &Derived) -> Result<Box<dyn FluidSolver>> {
+    build_fluid_on(l, d, None)
 }
 
 /// [`build_fluid`] as this rank's slab of a distributed run when `comm` is given
@@ -45,7 +46,11 @@ pub fn build_fluid_in(
     };
     let dom = &c.domain;
     let mut fl = match comm {
+        None if dom.device == Device::Gpu => gpu_fluid(dom, boundary)?,
         None => new_fluid_with(dom.precision, dom.streaming, dom.size, dom.tau, boundary),
+        Some(_) if dom.device == Device::Gpu => anyhow::bail!(
+            "domain.device = \"gpu\" runs in one process; distributed (MPI) runs are CPU only"
+        ),
         Some(comm) => crate::parallel::distributed_fluid(
             comm,
             dom.precision,
@@ -64,6 +69,25 @@ pub fn build_fluid_in(
         fl.force_field().set_uniform(Some(c.flow.body_force));
     }
     Ok(fl)
+}
+
+/// The fluid of `[domain]` on the GPU ([`crate::gpu`]).
+#[cfg(feature = "gpu")]
+fn gpu_fluid(dom: &crate::config::Domain, boundary: ZBoundary) -> Result<Box<dyn FluidSolver>> {
+    use crate::fluid::storage::Precision;
+    match dom.precision {
+        Precision::F64 => crate::gpu::new_fluid::<f64>(dom.size, dom.tau, boundary),
+        Precision::F32 => crate::gpu::new_fluid::<f32>(dom.size, dom.tau, boundary),
+    }
+    .map_err(anyhow::Error::msg)
+}
+
+#[cfg(not(feature = "gpu"))]
+fn gpu_fluid(_: &crate::config::Domain, _: ZBoundary) -> Result<Box<dyn FluidSolver>> {
+    anyhow::bail!(
+        "domain.device = \"gpu\" needs capsflow built with its GPU backend: \
+         cargo build --release --features gpu (and an OpenCL driver)"
+    )
 }
 
 /// A fluid-only run: `fluid.csv`, VTK snapshots with a `.pvd` series.

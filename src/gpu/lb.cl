@@ -1,0 +1,189 @@
+// The fluid step of capsflow on an OpenCL device: D3Q19 BGK with Guo forcing, periodic in x
+// and y, half-way bounce-back walls moving tangentially in z (Ladd's term), or periodic in z.
+//
+// Two lattices, pull: one work item per cell gathers the post-collision populations f* of its
+// neighbours x - c_i from `f`, collides them with the cell's force density and stores them at
+// the cell in `g`. Populations are shifted by their rest weights (f_i - w_i), direction after
+// direction (the 19 arrays of `cells` values each, cell index x + nx (y + ny z)): the layout of
+// the CPU's checkpoints, so a device's state is a checkpoint's bytes as they are.
+//
+// The collision is the CPU's (src/lattice.rs, `collide_paired`) operation for operation:
+// the same pairing of opposite directions, the same order of sums, the same constants
+// rounded the same way and the same fused multiply-adds, with contraction off so that the
+// compiler adds no others. A step therefore gives the CPU's populations bit for bit.
+//
+// STORE_F32 selects f32 storage, computed where the CPU computes it in f32 (its vector rows)
+// in f32 and elsewhere in f64; otherwise storage and arithmetic are f64. The force field, the
+// step velocity and the wall exchange are f64 either way.
+
+#pragma OPENCL FP_CONTRACT OFF
+#pragma OPENCL EXTENSION cl_khr_fp64 : enable
+
+#ifdef STORE_F32
+typedef float st;
+#else
+typedef double st;
+#endif
+
+__constant int CX[19] = {0, 1, -1, 0, 0, 0, 0, 1, -1, 1, -1, 1, -1, 1, -1, 0, 0, 0, 0};
+__constant int CY[19] = {0, 0, 0, 1, -1, 0, 0, 1, -1, -1, 1, 0, 0, 0, 0, 1, -1, 1, -1};
+__constant int CZ[19] = {0, 0, 0, 0, 0, 1, -1, 0, 0, 0, 0, 1, -1, -1, 1, 1, -1, -1, 1};
+__constant int OPP[19] = {0, 2, 1, 4, 3, 6, 5, 8, 7, 10, 9, 12, 11, 14, 13, 16, 15, 18, 17};
+__constant double WT[19] = {
+    1.0 / 3.0,  1.0 / 18.0, 1.0 / 18.0, 1.0 / 18.0, 1.0 / 18.0, 1.0 / 18.0, 1.0 / 18.0,
+    1.0 / 36.0, 1.0 / 36.0, 1.0 / 36.0, 1.0 / 36.0, 1.0 / 36.0, 1.0 / 36.0, 1.0 / 36.0,
+    1.0 / 36.0, 1.0 / 36.0, 1.0 / 36.0, 1.0 / 36.0, 1.0 / 36.0};
+// Slot of a wall-crossing direction in the wall-exchange buffer: the five directions with
+// c_z = +1 arrive through the bottom wall (slots 0..4, in direction order), the five with
+// c_z = -1 through the top wall (slots 5..9 with the offset added in the kernel).
+__constant int WSLOT[19] = {-1, -1, -1, -1, -1, 0, 0, -1, -1, -1, -1, 1, 1, 2, 2, 3, 3, 4, 4};
+
+// c_i . v as the CPU forms it: the first non-zero component taken as is (or negated), the
+// others added or subtracted in order; and the collision of one cell (the CPU's
+// `collide_paired`), both defined for a real type R with the suffix N.
+#define DEFINE_COLLIDE(R, N)                                                                 \
+    inline R dotc_##N(int i, R v0, R v1, R v2) {                                             \
+        const int c[3] = {CX[i], CY[i], CZ[i]};                                              \
+        const R v[3] = {v0, v1, v2};                                                         \
+        R acc = (R)0.0;                                                                      \
+        int first = 1;                                                                       \
+        for (int a = 0; a < 3; a++) {                                                        \
+            if (c[a] == 1) {                                                                 \
+                acc = first ? v[a] : acc + v[a];                                             \
+                first = 0;                                                                   \
+            } else if (c[a] == -1) {                                                         \
+                acc = acc - v[a];                                                            \
+                first = 0;                                                                   \
+            }                                                                                \
+        }                                                                                    \
+        return acc;                                                                          \
+    }                                                                                        \
+    inline void collide_##N(R* fl, const R* F, const int forced, const double omega,         \
+                            R* u) {                                                          \
+        R drho = fl[0];                                                                      \
+        R j[3] = {(R)0.0, (R)0.0, (R)0.0};                                                   \
+        for (int i = 1; i < 19; i += 2) {                                                    \
+            drho += fl[i] + fl[i + 1];                                                       \
+            const R d = fl[i] - fl[i + 1];                                                   \
+            const int c[3] = {CX[i], CY[i], CZ[i]};                                          \
+            for (int a = 0; a < 3; a++) {                                                    \
+                if (c[a] == 1) {                                                             \
+                    j[a] += d;                                                               \
+                } else if (c[a] == -1) {                                                     \
+                    j[a] = j[a] - d;                                                         \
+                }                                                                            \
+            }                                                                                \
+        }                                                                                    \
+        const R rho = drho + (R)1.0;                                                         \
+        const R inv_rho = (R)1.0 / rho;                                                      \
+        for (int a = 0; a < 3; a++)                                                          \
+            u[a] = forced ? fma(F[a], (R)0.5, j[a]) * inv_rho : j[a] * inv_rho;             \
+        const R usq15 = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]) * (R)1.5;                  \
+        const R keep = (R)(1.0 - omega);                                                     \
+        const double pre = 1.0 - 0.5 * omega;                                                \
+        const R uf3 = forced ? (u[0] * F[0] + u[1] * F[1] + u[2] * F[2]) * (R)3.0 : (R)0.0;  \
+        R kk[3], bb[3], cc[3];                                                               \
+        const double wcls[3] = {WT[0], WT[1], WT[7]};                                        \
+        for (int k = 0; k < 3; k++) {                                                        \
+            const double ow = omega * wcls[k];                                               \
+            const R base = (drho - rho * usq15) * (R)ow;                                     \
+            kk[k] = forced ? base - uf3 * (R)(pre * wcls[k]) : base;                         \
+            bb[k] = rho * (R)(4.5 * ow);                                                     \
+            cc[k] = rho * (R)(3.0 * ow);                                                     \
+        }                                                                                    \
+        fl[0] = fma(fl[0], keep, kk[0]);                                                     \
+        for (int i = 1; i < 19; i += 2) {                                                    \
+            const int k = i < 7 ? 1 : 2;                                                     \
+            const R cu = dotc_##N(i, u[0], u[1], u[2]);                                      \
+            R even, odd;                                                                     \
+            if (forced) {                                                                    \
+                const R cf = dotc_##N(i, F[0], F[1], F[2]);                                  \
+                const R t = fma(bb[k], cu, cf * (R)(9.0 * pre * WT[i]));                     \
+                even = fma(cu, t, kk[k]);                                                    \
+                odd = fma(cc[k], cu, cf * (R)(3.0 * pre * WT[i]));                           \
+            } else {                                                                         \
+                even = fma(bb[k] * cu, cu, kk[k]);                                           \
+                odd = cc[k] * cu;                                                            \
+            }                                                                                \
+            fl[i] = fma(fl[i], keep, even + odd);                                            \
+            fl[i + 1] = fma(fl[i + 1], keep, even - odd);                                    \
+        }                                                                                    \
+    }
+
+DEFINE_COLLIDE(double, d)
+#ifdef STORE_F32
+DEFINE_COLLIDE(float, f)
+#endif
+
+kernel void lb_step(global const st* f, global st* g, global const double* force,
+                    global const uchar* active, global double* vel, const int keep_vel,
+                    global double* wallx, const int nx, const int ny, const int nz,
+                    const double omega, const int wall_bot, const int wall_top,
+                    const double ubx, const double uby, const double ubz, const double utx,
+                    const double uty, const double utz) {
+    const int x = get_global_id(0);
+    const int y = get_global_id(1);
+    const int z = get_global_id(2);
+    if (x >= nx || y >= ny || z >= nz) return;
+    const size_t plane = (size_t)nx * (size_t)ny;
+    const size_t cells = plane * (size_t)nz;
+    const size_t idx = (size_t)x + (size_t)nx * ((size_t)y + (size_t)ny * (size_t)z);
+    const size_t col = (size_t)x + (size_t)nx * (size_t)y;
+
+    // The arriving populations, in f64 (exact for either storage).
+    double fd[19];
+    for (int i = 0; i < 19; i++) {
+        const int zs = z - CZ[i];
+        if ((zs < 0 && wall_bot) || (zs >= nz && wall_top)) {
+            const int bottom = zs < 0;
+            const double uwx = bottom ? ubx : utx;
+            const double uwy = bottom ? uby : uty;
+            const double uwz = bottom ? ubz : utz;
+            const double ladd =
+                6.0 * WT[i] * ((double)CX[i] * uwx + (double)CY[i] * uwy + (double)CZ[i] * uwz);
+            const double fo = (double)f[(size_t)OPP[i] * cells + idx];
+            const double o = fo + ladd;
+            fd[i] = o;
+            wallx[(size_t)(WSLOT[i] + (bottom ? 0 : 5)) * plane + col] = fo + o;
+        } else {
+            const int xs = (x - CX[i] + nx) % nx;
+            const int ys = (y - CY[i] + ny) % ny;
+            const int zw = (zs + nz) % nz;
+            fd[i] = (double)f[(size_t)i * cells + (size_t)xs +
+                              (size_t)nx * ((size_t)ys + (size_t)ny * (size_t)zw)];
+        }
+    }
+    const int forced = active[y + ny * z] != 0;
+    const double Fd[3] = {forced ? force[3 * idx] : 0.0, forced ? force[3 * idx + 1] : 0.0,
+                          forced ? force[3 * idx + 2] : 0.0};
+    double u[3];
+#ifdef STORE_F32
+    // As the CPU: f64 arithmetic in the planes with wall links and in narrow boxes (its
+    // row-block path, nx < 16), f32 elsewhere (its vector rows).
+    const int wide = nx >= 16 && !((z == 0 && wall_bot) || (z == nz - 1 && wall_top));
+    if (wide) {
+        float ff[19], Ff[3] = {(float)Fd[0], (float)Fd[1], (float)Fd[2]}, uf[3];
+        for (int i = 0; i < 19; i++) ff[i] = (float)fd[i];
+        collide_f(ff, Ff, forced, omega, uf);
+        for (int i = 0; i < 19; i++) g[(size_t)i * cells + idx] = ff[i];
+        for (int a = 0; a < 3; a++) u[a] = (double)uf[a];
+    } else {
+        collide_d(fd, Fd, forced, omega, u);
+        for (int i = 0; i < 19; i++) g[(size_t)i * cells + idx] = (st)fd[i];
+    }
+#else
+    collide_d(fd, Fd, forced, omega, u);
+    for (int i = 0; i < 19; i++) g[(size_t)i * cells + idx] = fd[i];
+#endif
+    if (forced && keep_vel) {
+        vel[3 * idx] = u[0];
+        vel[3 * idx + 1] = u[1];
+        vel[3 * idx + 2] = u[2];
+    }
+}
+
+// The bandwidth roofline of the device: one read and one write per element.
+kernel void copy(global const double* a, global double* b) {
+    const size_t i = get_global_id(0);
+    b[i] = a[i];
+}

@@ -1,0 +1,596 @@
+//! The GPU backend (feature `gpu`): the fluid step on an OpenCL device, as one more
+//! [`FluidSolver`] (docs/gpu.md).
+//!
+//! **What runs where.** The populations live on the device and never come back during a run
+//! but at output, checkpoint and diagnostic times. Each step the device runs one kernel
+//! (`lb.cl`: D3Q19 BGK with Guo forcing, two lattices, pull, the CPU's collision operation for
+//! operation). The immersed boundary stays on the host for now: the force rows that it wrote
+//! are uploaded before the step, and the velocity of those rows is read back after it, for
+//! the interpolation. A fluid-only run (Couette, Poiseuille with its uniform body force) moves
+//! nothing but the wall exchange, and that only when an output asks for the wall stress.
+//!
+//! **Why OpenCL.** One kernel source runs on NVIDIA, AMD and Intel GPUs and, through PoCL, on
+//! the CPU, so the backend is tested where no GPU is (CI installs `pocl-opencl-icd`); the
+//! devices that matter offer f64 (`cl_khr_fp64`), which WGSL does not. The library is loaded
+//! at run time (`opencl3`'s dynamic loading), so a build with the feature still starts on a
+//! machine without OpenCL and says so when a GPU run is asked for.
+//!
+//! **Numbers.** In f64 the kernel gives the CPU's populations to round-off (the tests in
+//! `tests/gpu.rs` measure it); a device's state is written in the CPU's checkpoint layout, so
+//! a checkpoint taken on either device resumes on the other.
+
+use crate::fluid::{FieldStats, Fluid, ForceField, Storage, Streaming, WallExchange, ZBoundary};
+use crate::ibm::{self, Grid, KernelKind};
+use crate::lattice::{CF, Q, W};
+use crate::solver::FluidSolver;
+use opencl3::command_queue::CommandQueue;
+use opencl3::context::Context;
+use opencl3::device::{Device, CL_DEVICE_TYPE_ALL, CL_DEVICE_TYPE_GPU};
+use opencl3::kernel::{ExecuteKernel, Kernel};
+use opencl3::memory::{Buffer, CL_MEM_READ_ONLY, CL_MEM_READ_WRITE};
+use opencl3::program::Program;
+use opencl3::types::{cl_double, cl_int, CL_BLOCKING};
+use std::sync::{Arc, Mutex};
+
+/// The kernels' source.
+const SOURCE: &str = include_str!("lb.cl");
+
+/// An OpenCL device with its context and in-order queue.
+pub struct GpuDevice {
+    context: Context,
+    queue: CommandQueue,
+    name: String,
+}
+
+impl GpuDevice {
+    /// The device a run uses: `CAPSFLOW_OPENCL_DEVICE=N` picks the N-th device of all
+    /// platforms (as `clinfo -l` lists them); otherwise the first GPU, or else the first
+    /// device of any kind (PoCL's CPU device where no GPU is).
+    pub fn open() -> Result<Arc<GpuDevice>, String> {
+        // The ICD loader's first listing of the platforms is not safe to race (seen with
+        // ocl-icd and PoCL when tests open devices from several threads at once).
+        static OPENING: Mutex<()> = Mutex::new(());
+        let _one_at_a_time = OPENING.lock().unwrap_or_else(|e| e.into_inner());
+        let none = |e: opencl3::error_codes::ClError| {
+            format!(
+                "no OpenCL device could be listed ({e}): domain.device = \"gpu\" needs an \
+                 OpenCL driver (an NVIDIA, AMD or Intel GPU driver, or pocl-opencl-icd for \
+                 the CPU)"
+            )
+        };
+        let all = opencl3::device::get_all_devices(CL_DEVICE_TYPE_ALL).map_err(none)?;
+        let id = match std::env::var("CAPSFLOW_OPENCL_DEVICE") {
+            Ok(s) => {
+                let n: usize = s.trim().parse().map_err(|_| {
+                    format!("CAPSFLOW_OPENCL_DEVICE must be a device number, got `{s}`")
+                })?;
+                *all.get(n).ok_or_else(|| {
+                    format!(
+                        "CAPSFLOW_OPENCL_DEVICE = {n}, but there are {} OpenCL devices (0 to {})",
+                        all.len(),
+                        all.len().saturating_sub(1)
+                    )
+                })?
+            }
+            Err(_) => {
+                let gpus = opencl3::device::get_all_devices(CL_DEVICE_TYPE_GPU).unwrap_or_default();
+                *gpus.first().or(all.first()).ok_or_else(|| {
+                    "no OpenCL device found: domain.device = \"gpu\" needs an OpenCL driver \
+                     (a GPU driver, or pocl-opencl-icd for the CPU)"
+                        .to_string()
+                })?
+            }
+        };
+        let device = Device::new(id);
+        let name = device
+            .name()
+            .map_err(|e| format!("OpenCL device name: {e}"))?;
+        let ext = device.extensions().unwrap_or_default();
+        if !ext.contains("cl_khr_fp64") {
+            return Err(format!(
+                "the OpenCL device `{name}` has no double precision (cl_khr_fp64); the GPU \
+                 backend keeps its force and velocity fields in f64"
+            ));
+        }
+        let context = Context::from_device(&device)
+            .map_err(|e| format!("OpenCL context on `{name}`: {e}"))?;
+        let queue = CommandQueue::create_default(&context, 0)
+            .map_err(|e| format!("OpenCL queue on `{name}`: {e}"))?;
+        Ok(Arc::new(GpuDevice {
+            context,
+            queue,
+            name,
+        }))
+    }
+
+    /// The device's name, as its driver gives it.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn program(&self, options: &str) -> Result<Program, String> {
+        Program::create_and_build_from_source(&self.context, SOURCE, options)
+            .map_err(|log| format!("building the OpenCL kernels for `{}`: {log}", self.name))
+    }
+
+    fn buffer<T>(&self, n: usize, read_only: bool) -> Result<Buffer<T>, String> {
+        let flags = if read_only {
+            CL_MEM_READ_ONLY
+        } else {
+            CL_MEM_READ_WRITE
+        };
+        // SAFETY: no host pointer; the buffer is written before it is read.
+        unsafe { Buffer::<T>::create(&self.context, flags, n.max(1), std::ptr::null_mut()) }
+            .map_err(|e| {
+                format!(
+                    "allocating {} MB on `{}`: {e}",
+                    (n * std::mem::size_of::<T>()) >> 20,
+                    self.name
+                )
+            })
+    }
+
+    /// The device's memory bandwidth in GB/s, measured by a copy kernel over `mb` MB (read
+    /// once, written once: 2·mb MB moved per pass), the best of `passes`.
+    pub fn copy_bandwidth(&self, mb: usize, passes: usize) -> Result<f64, String> {
+        let n = (mb << 20) / 8;
+        let program = self.program("")?;
+        let kernel = Kernel::create(&program, "copy").map_err(|e| e.to_string())?;
+        let mut a = self.buffer::<f64>(n, false)?;
+        let b = self.buffer::<f64>(n, false)?;
+        self.write(&mut a, 0, &vec![1.0f64; n])?;
+        let mut best = f64::INFINITY;
+        for _ in 0..passes.max(2) {
+            let t = std::time::Instant::now();
+            // SAFETY: both buffers hold n doubles, the global size.
+            unsafe {
+                ExecuteKernel::new(&kernel)
+                    .set_arg(&a)
+                    .set_arg(&b)
+                    .set_global_work_size(n)
+                    .enqueue_nd_range(&self.queue)
+            }
+            .map_err(|e| e.to_string())?;
+            self.queue.finish().map_err(|e| e.to_string())?;
+            best = best.min(t.elapsed().as_secs_f64());
+        }
+        Ok(2.0 * (n * 8) as f64 / best / 1e9)
+    }
+
+    fn write<T>(&self, buf: &mut Buffer<T>, offset: usize, data: &[T]) -> Result<(), String> {
+        if data.is_empty() {
+            return Ok(());
+        }
+        // SAFETY: blocking write of `data` within the buffer (callers keep offsets in range).
+        unsafe {
+            self.queue.enqueue_write_buffer(
+                buf,
+                CL_BLOCKING,
+                offset * std::mem::size_of::<T>(),
+                data,
+                &[],
+            )
+        }
+        .map(|_| ())
+        .map_err(|e| format!("writing to `{}`: {e}", self.name))
+    }
+
+    fn read<T>(&self, buf: &Buffer<T>, offset: usize, data: &mut [T]) -> Result<(), String> {
+        if data.is_empty() {
+            return Ok(());
+        }
+        // SAFETY: blocking read into `data` from within the buffer.
+        unsafe {
+            self.queue.enqueue_read_buffer(
+                buf,
+                CL_BLOCKING,
+                offset * std::mem::size_of::<T>(),
+                data,
+                &[],
+            )
+        }
+        .map(|_| ())
+        .map_err(|e| format!("reading from `{}`: {e}", self.name))
+    }
+}
+
+/// The storage types the kernels are built for.
+pub trait GpuStorage: Storage + Default + Send + Sync + 'static {
+    /// The build options that select this storage in `lb.cl`.
+    const OPTIONS: &'static str;
+}
+impl GpuStorage for f64 {
+    const OPTIONS: &'static str = "";
+}
+impl GpuStorage for f32 {
+    const OPTIONS: &'static str = "-DSTORE_F32";
+}
+
+/// The fluid on an OpenCL device (see the module's documentation).
+pub struct GpuFluid<S: GpuStorage> {
+    dev: Arc<GpuDevice>,
+    kernel: Mutex<Kernel>,
+    f: Buffer<S>,
+    g: Buffer<S>,
+    force_buf: Buffer<f64>,
+    active_buf: Buffer<u8>,
+    vel_buf: Buffer<f64>,
+    wall_buf: Buffer<f64>,
+    size: [usize; 3],
+    tau: f64,
+    boundary: ZBoundary,
+    steps: u64,
+    force: ForceField,
+    /// `Some(u)`: the device's force field is exactly the uniform part `u` (or none) with no
+    /// row of the immersed boundary, so an unchanged field needs no upload.
+    uploaded_uniform: Option<Option<[f64; 3]>>,
+    /// The velocity of the last step in the forced rows, read back for the interpolation
+    /// (empty unless kept, [`FluidSolver::keep_step_velocity`]).
+    step_u: Vec<[f64; 3]>,
+    /// A host copy of the populations for the observables, with the step it was taken at.
+    mirror: Mutex<Option<(u64, Fluid<S>)>>,
+}
+
+/// A fluid on the GPU with storage `S`, as a [`FluidSolver`].
+pub fn new_fluid<S: GpuStorage>(
+    size: [usize; 3],
+    tau: f64,
+    boundary: ZBoundary,
+) -> Result<Box<dyn FluidSolver>, String> {
+    Ok(Box::new(GpuFluid::<S>::new(
+        GpuDevice::open()?,
+        size,
+        tau,
+        boundary,
+    )?))
+}
+
+impl<S: GpuStorage> GpuFluid<S> {
+    pub fn new(
+        dev: Arc<GpuDevice>,
+        size: [usize; 3],
+        tau: f64,
+        boundary: ZBoundary,
+    ) -> Result<Self, String> {
+        let [nx, ny, nz] = size;
+        let cells = nx * ny * nz;
+        let program = dev.program(S::OPTIONS)?;
+        let kernel = Kernel::create(&program, "lb_step").map_err(|e| e.to_string())?;
+        let f = dev.buffer::<S>(Q * cells, false)?;
+        let g = dev.buffer::<S>(Q * cells, false)?;
+        let force_buf = dev.buffer::<f64>(3 * cells, true)?;
+        let mut active_buf = dev.buffer::<u8>(ny * nz, true)?;
+        let vel_buf = dev.buffer::<f64>(3 * cells, false)?;
+        let mut wall_buf = dev.buffer::<f64>(10 * nx * ny, false)?;
+        dev.write(&mut active_buf, 0, &vec![0u8; ny * nz])?;
+        dev.write(&mut wall_buf, 0, &vec![0.0; 10 * nx * ny])?;
+        let mut fl = Self {
+            dev,
+            kernel: Mutex::new(kernel),
+            f,
+            g,
+            force_buf,
+            active_buf,
+            vel_buf,
+            wall_buf,
+            size,
+            tau,
+            boundary,
+            steps: 0,
+            force: ForceField::new(nx, ny, nz),
+            uploaded_uniform: Some(None),
+            step_u: Vec::new(),
+            mirror: Mutex::new(None),
+        };
+        fl.try_init(|h| h.init_rest())?;
+        Ok(fl)
+    }
+
+    /// The name of the device it runs on.
+    pub fn device_name(&self) -> &str {
+        self.dev.name()
+    }
+
+    /// The device it runs on.
+    pub fn device(&self) -> &Arc<GpuDevice> {
+        &self.dev
+    }
+
+    /// Waits until every step asked for has run on the device (for timing).
+    pub fn finish(&self) -> Result<(), String> {
+        self.dev.queue.finish().map_err(|e| e.to_string())
+    }
+
+    /// A host fluid of the same lattice (two lattices: the canonical layout at every step).
+    fn host_fluid(&self) -> Fluid<S> {
+        Fluid::<S>::with_streaming(self.size, self.tau, self.boundary, Streaming::TwoLattice)
+    }
+
+    /// Initialises the populations through a host fluid (`init` on it), then uploads them.
+    fn try_init(&mut self, init: impl FnOnce(&mut Fluid<S>)) -> Result<(), String> {
+        let mut h = self.host_fluid();
+        init(&mut h);
+        let steps = self.steps;
+        self.upload_populations(&h.export_populations(), steps)
+    }
+
+    fn upload_populations(&mut self, bytes: &[u8], steps: u64) -> Result<(), String> {
+        let n = Q * self.cells_();
+        if bytes.len() != n * S::BYTES {
+            return Err(format!(
+                "population data has {} bytes, expected {} ({Q} x {} cells x {} B, {})",
+                bytes.len(),
+                n * S::BYTES,
+                self.cells_(),
+                S::BYTES,
+                S::NAME
+            ));
+        }
+        let vals: Vec<S> = bytes.chunks_exact(S::BYTES).map(S::read_le).collect();
+        self.dev.write(&mut self.f, 0, &vals)?;
+        self.steps = steps;
+        *self.mirror.lock().unwrap() = None;
+        Ok(())
+    }
+
+    fn download_populations(&self) -> Result<Vec<u8>, String> {
+        let mut vals = vec![S::default(); Q * self.cells_()];
+        self.dev.read(&self.f, 0, &mut vals)?;
+        let mut out = Vec::with_capacity(vals.len() * S::BYTES);
+        for v in vals {
+            v.write_le(&mut out);
+        }
+        Ok(out)
+    }
+
+    fn cells_(&self) -> usize {
+        self.size.iter().product()
+    }
+
+    /// Runs `f` on a host copy of the current populations (taken once per step), with the
+    /// force field of the last step (the velocity is (Σ c f* − F/2)/ρ).
+    fn with_host<R>(&self, f: impl FnOnce(&Fluid<S>) -> R) -> R {
+        let mut m = self.mirror.lock().unwrap();
+        if m.as_ref().map(|(s, _)| *s) != Some(self.steps) {
+            let mut h = match m.take() {
+                Some((_, h)) => h,
+                None => self.host_fluid(),
+            };
+            let bytes = self
+                .download_populations()
+                .unwrap_or_else(|e| panic!("GPU fluid: {e}"));
+            h.set_raw_populations(&bytes, self.steps)
+                .expect("the device holds the lattice's populations");
+            h.force = self.force.clone();
+            *m = Some((self.steps, h));
+        }
+        f(&m.as_ref().unwrap().1)
+    }
+
+    /// Uploads the force field where the device's copy differs: nothing when it is unchanged
+    /// and uniform, else the activity of every row and the cells of the active rows.
+    fn upload_force(&mut self) -> Result<(), String> {
+        let uniform_only = self.force.is_uniform_only();
+        if uniform_only && self.uploaded_uniform == Some(self.force.uniform()) {
+            return Ok(());
+        }
+        let [nx, ny, nz] = self.size;
+        let flags: Vec<u8> = (0..ny * nz)
+            .map(|r| self.force.row_active(r) as u8)
+            .collect();
+        self.dev.write(&mut self.active_buf, 0, &flags)?;
+        let cells = self.force.cells();
+        let mut r = 0;
+        while r < ny * nz {
+            if flags[r] == 0 {
+                r += 1;
+                continue;
+            }
+            let r0 = r;
+            while r < ny * nz && flags[r] != 0 {
+                r += 1;
+            }
+            let run = &cells[r0 * nx..r * nx];
+            // SAFETY: [f64; 3] is three contiguous f64.
+            let flat =
+                unsafe { std::slice::from_raw_parts(run.as_ptr() as *const f64, 3 * run.len()) };
+            self.dev.write(&mut self.force_buf, 3 * r0 * nx, flat)?;
+        }
+        self.uploaded_uniform = uniform_only.then(|| self.force.uniform());
+        Ok(())
+    }
+
+    fn try_step(&mut self) -> Result<(), String> {
+        self.upload_force()?;
+        let [nx, ny, nz] = self.size;
+        let (wb, ub, wt, ut) = match self.boundary {
+            ZBoundary::Walls { bottom, top } => (1, bottom, 1, top),
+            ZBoundary::Periodic => (0, [0.0; 3], 0, [0.0; 3]),
+        };
+        let keep: cl_int = (!self.step_u.is_empty()) as cl_int;
+        let omega: cl_double = 1.0 / self.tau;
+        let (nxi, nyi, nzi) = (nx as cl_int, ny as cl_int, nz as cl_int);
+        let (wbi, wti): (cl_int, cl_int) = (wb, wt);
+        {
+            let kernel = self.kernel.lock().unwrap();
+            let mut ek = ExecuteKernel::new(&kernel);
+            // SAFETY: the arguments are the kernel's, in order, with the types it declares;
+            // every buffer holds what the global range [nx, ny, nz] indexes.
+            unsafe {
+                ek.set_arg(&self.f)
+                    .set_arg(&self.g)
+                    .set_arg(&self.force_buf)
+                    .set_arg(&self.active_buf)
+                    .set_arg(&self.vel_buf)
+                    .set_arg(&keep)
+                    .set_arg(&self.wall_buf)
+                    .set_arg(&nxi)
+                    .set_arg(&nyi)
+                    .set_arg(&nzi)
+                    .set_arg(&omega)
+                    .set_arg(&wbi)
+                    .set_arg(&wti);
+                for v in ub.iter().chain(&ut) {
+                    ek.set_arg(v);
+                }
+                ek.set_global_work_sizes(&[nx, ny, nz])
+                    .enqueue_nd_range(&self.dev.queue)
+                    .map_err(|e| format!("the fluid kernel on `{}`: {e}", self.dev.name))?;
+            }
+        }
+        std::mem::swap(&mut self.f, &mut self.g);
+        self.steps += 1;
+        if !self.step_u.is_empty() {
+            // The velocity of the forced rows, for the interpolation.
+            let rows = ny * nz;
+            let mut r = 0;
+            while r < rows {
+                if !self.force.row_active(r) {
+                    r += 1;
+                    continue;
+                }
+                let r0 = r;
+                while r < rows && self.force.row_active(r) {
+                    r += 1;
+                }
+                let run = &mut self.step_u[r0 * nx..r * nx];
+                // SAFETY: [f64; 3] is three contiguous f64.
+                let flat = unsafe {
+                    std::slice::from_raw_parts_mut(run.as_mut_ptr() as *mut f64, 3 * run.len())
+                };
+                self.dev.read(&self.vel_buf, 3 * r0 * nx, flat)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The momentum exchanged with the walls in the last step, summed as the CPU sums it
+    /// (per row y: each wall direction's links over x in order, the directions in order;
+    /// then the rows in y order, [`crate::fluid::sum_wall_rows`]), so that it is the CPU's
+    /// number when the populations are.
+    pub fn wall_exchange(&self) -> WallExchange {
+        let ZBoundary::Walls { .. } = self.boundary else {
+            return WallExchange::default();
+        };
+        let [nx, ny, _] = self.size;
+        let plane = nx * ny;
+        let mut w = vec![0.0; 10 * plane];
+        self.dev
+            .read(&self.wall_buf, 0, &mut w)
+            .unwrap_or_else(|e| panic!("GPU fluid: {e}"));
+        let rows: Vec<WallExchange> = (0..ny)
+            .map(|y| {
+                let mut row = WallExchange::default();
+                let mut slot = [0usize; 2];
+                for i in 0..Q {
+                    let cz = CF[i][2];
+                    if cz == 0.0 {
+                        continue;
+                    }
+                    let (acc, s) = if cz > 0.0 {
+                        (&mut row.bottom, slot[0])
+                    } else {
+                        (&mut row.top, 5 + slot[1])
+                    };
+                    slot[(cz < 0.0) as usize] += 1;
+                    let sum: f64 = w[s * plane + y * nx..][..nx].iter().fold(0.0, |a, v| a + v);
+                    let m = sum + 2.0 * W[i] * nx as f64;
+                    for a in 0..3 {
+                        acc[a] -= CF[i][a] * m;
+                    }
+                }
+                row
+            })
+            .collect();
+        crate::fluid::sum_wall_rows(&rows)
+    }
+
+    fn fail<T>(r: Result<T, String>) -> T {
+        r.unwrap_or_else(|e| panic!("GPU fluid: {e}"))
+    }
+}
+
+impl<S: GpuStorage> FluidSolver for GpuFluid<S> {
+    fn step(&mut self) {
+        Self::fail(self.try_step())
+    }
+    fn size(&self) -> [usize; 3] {
+        self.size
+    }
+    fn cells(&self) -> usize {
+        self.cells_()
+    }
+    fn index(&self, x: usize, y: usize, z: usize) -> usize {
+        let [nx, ny, _] = self.size;
+        x + nx * (y + ny * z)
+    }
+    fn force_field(&mut self) -> &mut ForceField {
+        &mut self.force
+    }
+    fn init_couette(&mut self, shear_rate: f64) {
+        Self::fail(self.try_init(|h| h.init_couette(shear_rate)))
+    }
+    fn init_rest(&mut self) {
+        Self::fail(self.try_init(|h| h.init_rest()))
+    }
+    fn init_uniform(&mut self, u: [f64; 3]) {
+        Self::fail(self.try_init(|h| h.init_uniform(u)))
+    }
+    fn stats(&self) -> FieldStats {
+        self.with_host(|h| h.stats())
+    }
+    fn mass(&self) -> f64 {
+        self.with_host(|h| h.mass())
+    }
+    fn momentum(&self) -> [f64; 3] {
+        self.with_host(|h| h.momentum())
+    }
+    fn max_speed(&self) -> (f64, usize) {
+        self.with_host(|h| h.max_speed())
+    }
+    fn wall_shear_stress(&self) -> (f64, f64) {
+        let [nx, ny, _] = self.size;
+        let area = (nx * ny) as f64;
+        let wall = self.wall_exchange();
+        (-wall.top[0] / area, wall.bottom[0] / area)
+    }
+    fn fields(&self) -> (Vec<f64>, Vec<[f64; 3]>) {
+        self.with_host(|h| h.fields())
+    }
+    fn steps(&self) -> u64 {
+        self.steps
+    }
+    fn precision(&self) -> &'static str {
+        S::NAME
+    }
+    fn export_populations(&self) -> Vec<u8> {
+        Self::fail(self.download_populations())
+    }
+    fn import_populations(&mut self, bytes: &[u8], steps: u64) -> Result<(), String> {
+        self.upload_populations(bytes, steps)
+    }
+    fn keep_step_velocity(&mut self, on: bool) {
+        self.step_u = if on {
+            vec![[0.0; 3]; self.cells_()]
+        } else {
+            Vec::new()
+        };
+    }
+    fn interpolate(
+        &self,
+        grid: &Grid,
+        k: KernelKind,
+        positions: &[[f64; 3]],
+        out: &mut [[f64; 3]],
+    ) {
+        let nx = self.size[0];
+        let u = &self.step_u;
+        ibm::interpolate_rows(
+            grid,
+            k,
+            positions,
+            |row: usize, x: usize| u[row * nx + x],
+            out,
+        )
+    }
+}
