@@ -116,7 +116,7 @@ DEFINE_COLLIDE(float, f)
 #endif
 
 kernel void lb_step(global const st* f, global st* g, global const double* force,
-                    global const uchar* active, global double* vel, const int keep_vel,
+                    global const int* slot, global double* vel, const int keep_vel,
                     global double* wallx, const int nx, const int ny, const int nz,
                     const double omega, const int wall_bot, const int wall_top,
                     const double ubx, const double uby, const double ubz, const double utx,
@@ -153,9 +153,13 @@ kernel void lb_step(global const st* f, global st* g, global const double* force
                               (size_t)nx * ((size_t)ys + (size_t)ny * (size_t)zw)];
         }
     }
-    const int forced = active[y + ny * z] != 0;
-    const double Fd[3] = {forced ? force[3 * idx] : 0.0, forced ? force[3 * idx + 1] : 0.0,
-                          forced ? force[3 * idx + 2] : 0.0};
+    // The forced rows' force and step velocity are packed: row y + ny z sits at slot
+    // `slot[row]` (-1: no force), so the host moves only those rows, in one transfer each way.
+    const int row_slot = slot[y + ny * z];
+    const int forced = row_slot >= 0;
+    const size_t pidx = 3 * ((size_t)(forced ? row_slot : 0) * (size_t)nx + (size_t)x);
+    const double Fd[3] = {forced ? force[pidx] : 0.0, forced ? force[pidx + 1] : 0.0,
+                          forced ? force[pidx + 2] : 0.0};
     double u[3];
 #ifdef STORE_F32
     // As the CPU: f64 arithmetic in the planes with wall links and in narrow boxes (its
@@ -176,9 +180,9 @@ kernel void lb_step(global const st* f, global st* g, global const double* force
     for (int i = 0; i < 19; i++) g[(size_t)i * cells + idx] = fd[i];
 #endif
     if (forced && keep_vel) {
-        vel[3 * idx] = u[0];
-        vel[3 * idx + 1] = u[1];
-        vel[3 * idx + 2] = u[2];
+        vel[pidx] = u[0];
+        vel[pidx + 1] = u[1];
+        vel[pidx + 2] = u[2];
     }
 }
 

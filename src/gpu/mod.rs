@@ -6,7 +6,7 @@
 //! (`lb.cl`: D3Q19 BGK with Guo forcing, two lattices, pull, the CPU's collision operation for
 //! operation). The immersed boundary stays on the host for now: the force rows that it wrote
 //! are uploaded before the step, and the velocity of those rows is read back after it, for
-//! the interpolation. A fluid-only run (Couette, Poiseuille with its uniform body force) moves
+//! the interpolation, each packed into one transfer. A fluid-only run (Couette, Poiseuille with its uniform body force) moves
 //! nothing but the wall exchange, and that only when an output asks for the wall stress.
 //!
 //! **Why OpenCL.** One kernel source runs on NVIDIA, AMD and Intel GPUs and, through PoCL, on
@@ -212,8 +212,11 @@ pub struct GpuFluid<S: GpuStorage> {
     kernel: Mutex<Kernel>,
     f: Buffer<S>,
     g: Buffer<S>,
+    /// The force of the forced rows, packed in slot order ([`Self::slots`]).
     force_buf: Buffer<f64>,
-    active_buf: Buffer<u8>,
+    /// Per row y + ny z: its slot in the packed force and velocity, −1 where no force acts.
+    slot_buf: Buffer<i32>,
+    /// The step velocity of the forced rows, packed as the force.
     vel_buf: Buffer<f64>,
     wall_buf: Buffer<f64>,
     size: [usize; 3],
@@ -227,6 +230,10 @@ pub struct GpuFluid<S: GpuStorage> {
     /// The velocity of the last step in the forced rows, read back for the interpolation
     /// (empty unless kept, [`FluidSolver::keep_step_velocity`]).
     step_u: Vec<[f64; 3]>,
+    /// The forced rows of the last upload, in slot order.
+    slots: Vec<usize>,
+    /// Host staging of the packed rows (force up, velocity down).
+    staging: Vec<f64>,
     /// A host copy of the populations for the observables, with the step it was taken at.
     mirror: Mutex<Option<(u64, Fluid<S>)>>,
 }
@@ -259,10 +266,10 @@ impl<S: GpuStorage> GpuFluid<S> {
         let f = dev.buffer::<S>(Q * cells, false)?;
         let g = dev.buffer::<S>(Q * cells, false)?;
         let force_buf = dev.buffer::<f64>(3 * cells, true)?;
-        let mut active_buf = dev.buffer::<u8>(ny * nz, true)?;
+        let mut slot_buf = dev.buffer::<i32>(ny * nz, true)?;
         let vel_buf = dev.buffer::<f64>(3 * cells, false)?;
         let mut wall_buf = dev.buffer::<f64>(10 * nx * ny, false)?;
-        dev.write(&mut active_buf, 0, &vec![0u8; ny * nz])?;
+        dev.write(&mut slot_buf, 0, &vec![-1i32; ny * nz])?;
         dev.write(&mut wall_buf, 0, &vec![0.0; 10 * nx * ny])?;
         let mut fl = Self {
             dev,
@@ -270,7 +277,7 @@ impl<S: GpuStorage> GpuFluid<S> {
             f,
             g,
             force_buf,
-            active_buf,
+            slot_buf,
             vel_buf,
             wall_buf,
             size,
@@ -280,6 +287,8 @@ impl<S: GpuStorage> GpuFluid<S> {
             force: ForceField::new(nx, ny, nz),
             uploaded_uniform: Some(None),
             step_u: Vec::new(),
+            slots: Vec::new(),
+            staging: Vec::new(),
             mirror: Mutex::new(None),
         };
         fl.try_init(|h| h.init_rest())?;
@@ -368,34 +377,32 @@ impl<S: GpuStorage> GpuFluid<S> {
     }
 
     /// Uploads the force field where the device's copy differs: nothing when it is unchanged
-    /// and uniform, else the activity of every row and the cells of the active rows.
+    /// and uniform; else the slot of every row and the forced rows packed in one transfer.
     fn upload_force(&mut self) -> Result<(), String> {
         let uniform_only = self.force.is_uniform_only();
         if uniform_only && self.uploaded_uniform == Some(self.force.uniform()) {
             return Ok(());
         }
         let [nx, ny, nz] = self.size;
-        let flags: Vec<u8> = (0..ny * nz)
-            .map(|r| self.force.row_active(r) as u8)
-            .collect();
-        self.dev.write(&mut self.active_buf, 0, &flags)?;
-        let cells = self.force.cells();
-        let mut r = 0;
-        while r < ny * nz {
-            if flags[r] == 0 {
-                r += 1;
-                continue;
+        self.slots.clear();
+        let mut slot = vec![-1i32; ny * nz];
+        for (r, s) in slot.iter_mut().enumerate() {
+            if self.force.row_active(r) {
+                *s = self.slots.len() as i32;
+                self.slots.push(r);
             }
-            let r0 = r;
-            while r < ny * nz && flags[r] != 0 {
-                r += 1;
-            }
-            let run = &cells[r0 * nx..r * nx];
-            // SAFETY: [f64; 3] is three contiguous f64.
-            let flat =
-                unsafe { std::slice::from_raw_parts(run.as_ptr() as *const f64, 3 * run.len()) };
-            self.dev.write(&mut self.force_buf, 3 * r0 * nx, flat)?;
         }
+        self.dev.write(&mut self.slot_buf, 0, &slot)?;
+        let cells = self.force.cells();
+        self.staging.clear();
+        for &r in &self.slots {
+            self.staging.extend(
+                cells[r * nx..(r + 1) * nx]
+                    .iter()
+                    .flat_map(|c| c.iter().copied()),
+            );
+        }
+        self.dev.write(&mut self.force_buf, 0, &self.staging)?;
         self.uploaded_uniform = uniform_only.then(|| self.force.uniform());
         Ok(())
     }
@@ -420,7 +427,7 @@ impl<S: GpuStorage> GpuFluid<S> {
                 ek.set_arg(&self.f)
                     .set_arg(&self.g)
                     .set_arg(&self.force_buf)
-                    .set_arg(&self.active_buf)
+                    .set_arg(&self.slot_buf)
                     .set_arg(&self.vel_buf)
                     .set_arg(&keep)
                     .set_arg(&self.wall_buf)
@@ -440,25 +447,18 @@ impl<S: GpuStorage> GpuFluid<S> {
         }
         std::mem::swap(&mut self.f, &mut self.g);
         self.steps += 1;
-        if !self.step_u.is_empty() {
-            // The velocity of the forced rows, for the interpolation.
-            let rows = ny * nz;
-            let mut r = 0;
-            while r < rows {
-                if !self.force.row_active(r) {
-                    r += 1;
-                    continue;
+        if !self.step_u.is_empty() && !self.slots.is_empty() {
+            // The velocity of the forced rows, for the interpolation: one packed read.
+            self.staging.resize(3 * nx * self.slots.len(), 0.0);
+            self.dev.read(&self.vel_buf, 0, &mut self.staging)?;
+            for (k, &r) in self.slots.iter().enumerate() {
+                let packed = &self.staging[3 * nx * k..3 * nx * (k + 1)];
+                for (u, p) in self.step_u[r * nx..(r + 1) * nx]
+                    .iter_mut()
+                    .zip(packed.chunks_exact(3))
+                {
+                    *u = [p[0], p[1], p[2]];
                 }
-                let r0 = r;
-                while r < rows && self.force.row_active(r) {
-                    r += 1;
-                }
-                let run = &mut self.step_u[r0 * nx..r * nx];
-                // SAFETY: [f64; 3] is three contiguous f64.
-                let flat = unsafe {
-                    std::slice::from_raw_parts_mut(run.as_mut_ptr() as *mut f64, 3 * run.len())
-                };
-                self.dev.read(&self.vel_buf, 3 * r0 * nx, flat)?;
             }
         }
         Ok(())
