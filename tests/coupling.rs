@@ -6,30 +6,8 @@ use capsflow::fluid::ZBoundary;
 use capsflow::membrane::{Capsules, MembraneParams, Mesh};
 use capsflow::sim::coupled::Coupled;
 use capsflow::sim::new_fluid;
-
-fn capsule(k_s: f64, radius: f64, n: usize, centre: [f64; 3], stretch: f64) -> Capsules {
-    let mut params = MembraneParams::skalak(k_s, k_s);
-    params.k_v = 10.0 * k_s / radius;
-    let mut caps = Capsules::new(params).unwrap();
-    let t = caps
-        .add_template(Mesh::icosphere(n, radius, [0.0; 3]).unwrap())
-        .unwrap();
-    let x: Vec<[f64; 3]> = caps
-        .template(t)
-        .mesh
-        .vertices
-        .iter()
-        .map(|v| {
-            [
-                centre[0] + stretch * v[0],
-                centre[1] + v[1] / stretch.sqrt(),
-                centre[2] + v[2] / stretch.sqrt(),
-            ]
-        })
-        .collect();
-    caps.add_capsule_with_positions(t, x).unwrap();
-    caps
-}
+mod common;
+use common::capsule;
 
 /// Through a whole coupled step, the fluid gains exactly the sum of the nodal forces, also for a
 /// capsule straddling the periodic boundary (no ghost copies that would spread it twice).

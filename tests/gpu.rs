@@ -8,14 +8,13 @@ use capsflow::config::{KernelKind, Precision};
 use capsflow::fluid::{Fluid, Storage, Streaming, ZBoundary};
 use capsflow::gpu::{GpuDevice, GpuFluid, GpuStorage};
 use capsflow::io::csv::Table;
-use capsflow::membrane::{Capsules, MembraneParams, Mesh};
 use capsflow::sim::coupled::Coupled;
 use capsflow::sim::FluidSolver;
 use rand::{RngExt, SeedableRng};
 use std::path::Path;
 use std::process::Command;
 mod common;
-use common::{run, tmpdir};
+use common::{capsule, run, tmpdir, DENSE};
 
 fn walls(uw: f64) -> ZBoundary {
     ZBoundary::Walls {
@@ -230,24 +229,6 @@ fn couette_and_poiseuille_stay_exact_on_the_gpu() {
     check::<f32>(3e-5, 3e-5);
 }
 
-fn capsule(k_s: f64, radius: f64, n: usize, centre: [f64; 3]) -> Capsules {
-    let mut params = MembraneParams::skalak(k_s, k_s);
-    params.k_v = 10.0 * k_s / radius;
-    let mut caps = Capsules::new(params).unwrap();
-    let t = caps
-        .add_template(Mesh::icosphere(n, radius, [0.0; 3]).unwrap())
-        .unwrap();
-    let x: Vec<[f64; 3]> = caps
-        .template(t)
-        .mesh
-        .vertices
-        .iter()
-        .map(|v| [centre[0] + 1.2 * v[0], centre[1] + v[1], centre[2] + v[2]])
-        .collect();
-    caps.add_capsule_with_positions(t, x).unwrap();
-    caps
-}
-
 /// Through a coupled step on the GPU the fluid gains exactly the sum of the nodal forces (a
 /// net force on every node of a capsule straddling the periodic boundary), to the same
 /// 1e-13 as on the CPU.
@@ -256,7 +237,7 @@ fn coupled_step_on_the_gpu_transfers_exactly_the_nodal_forces() {
     let size = [20, 18, 16];
     let mut fluid: Box<dyn FluidSolver> = Box::new(gpu::<f64>(size, 1.0, ZBoundary::Periodic));
     fluid.init_rest();
-    let caps = capsule(1e-3, 4.0, 6, [0.3, -0.4, 7.5]);
+    let caps = capsule(1e-3, 4.0, 6, [0.3, -0.4, 7.5], 1.2);
     let mut sys = Coupled::new(fluid, caps, KernelKind::TwoPoint, true);
     sys.node_force = vec![[2e-5, -1e-5, 3e-5]];
     let p0 = sys.fluid.momentum();
@@ -369,27 +350,14 @@ fn quick_capsule_on_the_gpu_matches_the_cpu_and_resumes_across_devices() {
 #[test]
 fn dense_suspension_with_contact_runs_on_the_gpu() {
     let dir = tmpdir("gpu", "dense");
-    let text = r#"
-[domain]
-size = [36, 36, 36]
-tau = 1.0
-[flow]
-reynolds = 0.1
-[capsule]
-radius = 4.0
-mesh = 6
-capillary = 0.2
-[suspension]
-volume_fraction = 0.25
-packing = "fcc"
-seed = 3
-[run]
-duration = 0.5
-output_every = 0.1
-vtk_every = 0
-"#;
-    let c = run(&dir, "cpu", text, &[]);
-    let g = run(&dir, "gpu", text, &["--device", "gpu"]);
+    let sets = ["--set", "run.duration=0.5", "--set", "run.vtk_every=0"];
+    let c = run(&dir, "cpu", DENSE, &sets);
+    let g = run(
+        &dir,
+        "gpu",
+        DENSE,
+        &[&sets[..], &["--device", "gpu"]].concat(),
+    );
     for col in ["mu_r_stresslet", "mu_r_wall", "mean_D", "min_gap"] {
         let a = column(&c, "suspension.csv", col);
         let b = column(&g, "suspension.csv", col);

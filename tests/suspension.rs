@@ -8,29 +8,8 @@ use capsflow::sim::capsule_run;
 use capsflow::units::Derived;
 mod common;
 
-use common::{run, summary, tmpdir};
+use common::{run, summary, tmpdir, DENSE};
 use std::path::Path;
-
-/// A small dense box: 36³ between walls, R = 4 capsules (720 faces), Re = 0.1
-/// (t* = 192 steps at Ca = 0.2).
-const DENSE: &str = r#"
-[domain]
-size = [36, 36, 36]
-tau = 1.0
-[flow]
-reynolds = 0.1
-[capsule]
-radius = 4.0
-mesh = 6
-capillary = 0.2
-[suspension]
-volume_fraction = 0.25
-packing = "fcc"
-seed = 3
-[run]
-duration = 1.0
-output_every = 0.1
-"#;
 
 /// Columns of a CSV by name.
 fn csv(path: &Path) -> std::collections::HashMap<String, Vec<f64>> {
