@@ -169,12 +169,14 @@ pub struct GpuFluidBench {
     pub device: String,
     pub size: [usize; 3],
     pub precision: String,
+    /// `"two-lattice"` or `"aa"`.
+    pub streaming: String,
     pub steps: usize,
     pub ms_per_step: f64,
     pub mlups: f64,
     /// The copy kernel's bandwidth (read + write counted), GB/s.
     pub bandwidth_gbs: f64,
-    /// Two lattices, pull: each population read once and written once.
+    /// Each population read once and written once (two lattices and AA alike).
     pub bytes_per_cell: usize,
     pub roofline_mlups: f64,
     pub roofline_ratio: f64,
@@ -190,11 +192,12 @@ pub struct GpuFluidBench {
 pub fn bench_fluid_gpu<S: crate::gpu::GpuStorage>(
     size: [usize; 3],
     steps: usize,
+    streaming: Streaming,
 ) -> Result<GpuFluidBench, String> {
     use crate::solver::FluidSolver;
     let uw = 1e-3;
     let dev = crate::gpu::GpuDevice::open()?;
-    let mut fl = crate::gpu::GpuFluid::<S>::new(
+    let mut fl = crate::gpu::GpuFluid::<S>::with_streaming(
         dev.clone(),
         size,
         1.0,
@@ -202,6 +205,7 @@ pub fn bench_fluid_gpu<S: crate::gpu::GpuStorage>(
             bottom: [-uw, 0.0, 0.0],
             top: [uw, 0.0, 0.0],
         },
+        streaming,
     )?;
     fl.init_couette(2.0 * uw / size[2] as f64);
     let cells = size[0] * size[1] * size[2];
@@ -230,6 +234,7 @@ pub fn bench_fluid_gpu<S: crate::gpu::GpuStorage>(
         device: fl.device_name().to_string(),
         size,
         precision: S::NAME.to_string(),
+        streaming: streaming.name().to_string(),
         steps,
         ms_per_step: forced * 1e3,
         mlups,
@@ -248,8 +253,8 @@ impl std::fmt::Display for GpuFluidBench {
         let [nx, ny, nz] = self.size;
         writeln!(
             f,
-            "GPU fluid step on {}: {nx}x{ny}x{nz}, {}, two lattices, {} steps",
-            self.device, self.precision, self.steps
+            "GPU fluid step on {}: {nx}x{ny}x{nz}, {}, {}, {} steps",
+            self.device, self.precision, self.streaming, self.steps
         )?;
         writeln!(
             f,

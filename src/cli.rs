@@ -511,7 +511,7 @@ where
                     crate::parallel::world().is_none(),
                     "bench --device gpu runs in one process; start it without mpirun"
                 );
-                return bench_gpu_fluid(size, precision, steps, json);
+                return bench_gpu_fluid(size, precision, streaming.into(), steps, json);
             }
             if let Some(comm) = crate::parallel::world() {
                 let r = match precision {
@@ -551,17 +551,29 @@ fn device_override(d: DeviceArg) -> String {
 
 /// `bench --device gpu` of the fluid step.
 #[cfg(feature = "gpu")]
-fn bench_gpu_fluid(size: [usize; 3], precision: Precision, steps: usize, json: bool) -> Result<()> {
+fn bench_gpu_fluid(
+    size: [usize; 3],
+    precision: Precision,
+    streaming: crate::fluid::Streaming,
+    steps: usize,
+    json: bool,
+) -> Result<()> {
     let r = match precision {
-        Precision::F64 => crate::bench::bench_fluid_gpu::<f64>(size, steps),
-        Precision::F32 => crate::bench::bench_fluid_gpu::<f32>(size, steps),
+        Precision::F64 => crate::bench::bench_fluid_gpu::<f64>(size, steps, streaming),
+        Precision::F32 => crate::bench::bench_fluid_gpu::<f32>(size, steps, streaming),
     }
     .map_err(anyhow::Error::msg)?;
     print_report(&r, json)
 }
 
 #[cfg(not(feature = "gpu"))]
-fn bench_gpu_fluid(_: [usize; 3], _: Precision, _: usize, _: bool) -> Result<()> {
+fn bench_gpu_fluid(
+    _: [usize; 3],
+    _: Precision,
+    _: crate::fluid::Streaming,
+    _: usize,
+    _: bool,
+) -> Result<()> {
     anyhow::bail!(
         "--device gpu needs capsflow built with its GPU backend: cargo build --release \
          --features gpu (and an OpenCL driver)"

@@ -27,6 +27,15 @@ fn gpu<S: GpuStorage>(size: [usize; 3], tau: f64, b: ZBoundary) -> GpuFluid<S> {
     GpuFluid::<S>::new(GpuDevice::open().unwrap(), size, tau, b).unwrap()
 }
 
+fn gpu_with<S: GpuStorage>(
+    size: [usize; 3],
+    tau: f64,
+    b: ZBoundary,
+    streaming: Streaming,
+) -> GpuFluid<S> {
+    GpuFluid::<S>::with_streaming(GpuDevice::open().unwrap(), size, tau, b, streaming).unwrap()
+}
+
 fn cpu<S: Storage>(size: [usize; 3], tau: f64, b: ZBoundary) -> Fluid<S> {
     Fluid::<S>::with_streaming(size, tau, b, Streaming::TwoLattice)
 }
@@ -52,10 +61,15 @@ fn rel_diff(a: &[f64], b: &[f64]) -> f64 {
 /// force in a few rows, changed every step (as a coupled run changes it); returns the
 /// relative difference of the populations, of the step velocity in the forced rows and of
 /// the wall stress.
-fn compare_step<S: GpuStorage>(size: [usize; 3], b: ZBoundary, steps: usize) -> [f64; 3] {
+fn compare_step<S: GpuStorage>(
+    size: [usize; 3],
+    b: ZBoundary,
+    steps: usize,
+    streaming: Streaming,
+) -> [f64; 4] {
     let tau = 0.8;
     let mut c = cpu::<S>(size, tau, b);
-    let mut g = gpu::<S>(size, tau, b);
+    let mut g = gpu_with::<S>(size, tau, b, streaming);
     c.init_couette(2e-3 / size[2] as f64);
     g.init_couette(2e-3 / size[2] as f64);
     c.keep_step_velocity(true);
@@ -118,31 +132,43 @@ fn compare_step<S: GpuStorage>(size: [usize; 3], b: ZBoundary, steps: usize) -> 
         }
         ZBoundary::Periodic => 0.0,
     };
-    [rel_diff(&pc, &pg), du / umax, walls]
+    // The observables through the host copy (in the AA pattern's swapped layout after an
+    // odd number of steps).
+    let (rc, uc) = c.fields();
+    let (rg, ug) = g.fields();
+    let flat = |u: &[[f64; 3]]| u.iter().flatten().copied().collect::<Vec<f64>>();
+    let fields = rel_diff(&rc, &rg).max(rel_diff(&flat(&uc), &flat(&ug)));
+    [rel_diff(&pc, &pg), du / umax, walls, fields]
 }
 
-/// The GPU step against the CPU step (two lattices) over 40 steps of a changing force, with
-/// moving walls and periodic in z, on lattices narrower and wider than the CPU's vector rows
+/// The GPU step, in two lattices and in the AA pattern, against the CPU step over 41 steps of a
+/// changing force, with moving walls and periodic in z, on lattices narrower and wider than the CPU's vector rows
 /// (nx 13 and 19: its f32 storage computes in f64 in the former, in f32 in the latter). The
 /// kernel does the CPU's arithmetic operation for operation, so populations, step velocity
-/// and wall stress must be equal bit for bit (the issue asks for 1e-6).
+/// and wall stress must be equal bit for bit (the issue asks for 1e-6), and so must the density
+/// and velocity fields read through the host copy.
 #[test]
 fn gpu_fluid_step_matches_the_cpu_step_in_both_precisions() {
     for (size, b) in [13, 19]
         .into_iter()
         .flat_map(|nx| [walls(1e-3), ZBoundary::Periodic].map(|b| ([nx, 7, 9], b)))
     {
-        let d64 = compare_step::<f64>(size, b, 40);
-        let d32 = compare_step::<f32>(size, b, 40);
-        eprintln!("{size:?} {b:?}: f64 {d64:?}, f32 {d32:?}");
-        for (d, p) in [(d64, "f64"), (d32, "f32")] {
-            assert!(d[0] == 0.0, "{p} {b:?}: populations differ by {:e}", d[0]);
-            assert!(
-                d[1] == 0.0,
-                "{p} {b:?}: step velocity differs by {:e}",
-                d[1]
-            );
-            assert!(d[2] == 0.0, "{p} {b:?}: wall stress differs by {:e}", d[2]);
+        for streaming in [Streaming::TwoLattice, Streaming::Aa] {
+            // 41 steps: the AA pattern ends in its swapped layout
+            let d64 = compare_step::<f64>(size, b, 41, streaming);
+            let d32 = compare_step::<f32>(size, b, 41, streaming);
+            eprintln!("{size:?} {b:?} {streaming:?}: f64 {d64:?}, f32 {d32:?}");
+            let what = [
+                "populations",
+                "step velocity",
+                "wall stress",
+                "density and velocity",
+            ];
+            for (d, p) in [(d64, "f64"), (d32, "f32")] {
+                for (v, w) in d.iter().zip(what) {
+                    assert!(*v == 0.0, "{p} {b:?} {streaming:?}: {w} differ by {v:e}");
+                }
+            }
         }
     }
 }

@@ -1,9 +1,9 @@
 // The fluid step of capsflow on an OpenCL device: D3Q19 BGK with Guo forcing, periodic in x
 // and y, half-way bounce-back walls moving tangentially in z (Ladd's term), or periodic in z.
 //
-// Two lattices, pull: one work item per cell gathers the post-collision populations f* of its
-// neighbours x - c_i from `f`, collides them with the cell's force density and stores them at
-// the cell in `g`. Populations are shifted by their rest weights (f_i - w_i), direction after
+// One work item per cell: it gathers the post-collision populations f* arriving from its
+// neighbours x - c_i, collides them with the cell's force density and stores them, either in
+// a second lattice (pull) or in place in the AA pattern (see the step kinds below). Populations are shifted by their rest weights (f_i - w_i), direction after
 // direction (the 19 arrays of `cells` values each, cell index x + nx (y + ny z)): the layout of
 // the CPU's checkpoints, so a device's state is a checkpoint's bytes as they are.
 //
@@ -115,10 +115,21 @@ DEFINE_COLLIDE(double, d)
 DEFINE_COLLIDE(float, f)
 #endif
 
+// The step kinds (`mode`), as on the CPU (src/fluid/aa.rs): PULL from `f` into `g` (two
+// lattices); the AA pattern in place (`f` and `g` the same buffer), AA_NEIGHBOUR from the
+// canonical layout (pull from the neighbours, store each f*_i into the slot the opposite
+// direction came from, or through a wall into the cell's own slot i) and AA_LOCAL from the
+// swapped layout (every population from the cell's own slot of the opposite direction, stored
+// in its own slot). Each cell reads and writes the same 19 slots, so the cells are
+// independent in every kind.
+#define PULL 0
+#define AA_NEIGHBOUR 1
+#define AA_LOCAL 2
+
 kernel void lb_step(global const st* f, global st* g, global const double* force,
                     global const int* slot, global double* vel, const int keep_vel,
                     global double* wallx, const int nx, const int ny, const int nz,
-                    const double omega, const int wall_bot, const int wall_top,
+                    const double omega, const int mode, const int wall_bot, const int wall_top,
                     const double ubx, const double uby, const double ubz, const double utx,
                     const double uty, const double utz) {
     const int x = get_global_id(0);
@@ -145,12 +156,28 @@ kernel void lb_step(global const st* f, global st* g, global const double* force
             const double o = fo + ladd;
             fd[i] = o;
             wallx[(size_t)(WSLOT[i] + (bottom ? 0 : 5)) * plane + col] = fo + o;
+        } else if (mode == AA_LOCAL) {
+            fd[i] = (double)f[(size_t)OPP[i] * cells + idx];
         } else {
             const int xs = (x - CX[i] + nx) % nx;
             const int ys = (y - CY[i] + ny) % ny;
             const int zw = (zs + nz) % nz;
             fd[i] = (double)f[(size_t)i * cells + (size_t)xs +
                               (size_t)nx * ((size_t)ys + (size_t)ny * (size_t)zw)];
+        }
+    }
+    // Where each new f*_i goes.
+    size_t out[19];
+    for (int i = 0; i < 19; i++) {
+        const int zt = z + CZ[i];
+        if (mode == AA_NEIGHBOUR && !((zt < 0 && wall_bot) || (zt >= nz && wall_top))) {
+            const int xt = (x + CX[i] + nx) % nx;
+            const int yt = (y + CY[i] + ny) % ny;
+            const int zw = (zt + nz) % nz;
+            out[i] = (size_t)OPP[i] * cells + (size_t)xt +
+                     (size_t)nx * ((size_t)yt + (size_t)ny * (size_t)zw);
+        } else {
+            out[i] = (size_t)i * cells + idx;
         }
     }
     // The forced rows' force and step velocity are packed: row y + ny z sits at slot
@@ -169,15 +196,15 @@ kernel void lb_step(global const st* f, global st* g, global const double* force
         float ff[19], Ff[3] = {(float)Fd[0], (float)Fd[1], (float)Fd[2]}, uf[3];
         for (int i = 0; i < 19; i++) ff[i] = (float)fd[i];
         collide_f(ff, Ff, forced, omega, uf);
-        for (int i = 0; i < 19; i++) g[(size_t)i * cells + idx] = ff[i];
+        for (int i = 0; i < 19; i++) g[out[i]] = ff[i];
         for (int a = 0; a < 3; a++) u[a] = (double)uf[a];
     } else {
         collide_d(fd, Fd, forced, omega, u);
-        for (int i = 0; i < 19; i++) g[(size_t)i * cells + idx] = (st)fd[i];
+        for (int i = 0; i < 19; i++) g[out[i]] = (st)fd[i];
     }
 #else
     collide_d(fd, Fd, forced, omega, u);
-    for (int i = 0; i < 19; i++) g[(size_t)i * cells + idx] = fd[i];
+    for (int i = 0; i < 19; i++) g[out[i]] = fd[i];
 #endif
     if (forced && keep_vel) {
         vel[pidx] = u[0];

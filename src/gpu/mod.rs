@@ -3,7 +3,7 @@
 //!
 //! **What runs where.** The populations live on the device and never come back during a run
 //! but at output, checkpoint and diagnostic times. Each step the device runs one kernel
-//! (`lb.cl`: D3Q19 BGK with Guo forcing, two lattices, pull, the CPU's collision operation for
+//! (`lb.cl`: D3Q19 BGK with Guo forcing, in place in the AA pattern or on two lattices, the CPU's collision operation for
 //! operation). The immersed boundary stays on the host for now: the force rows that it wrote
 //! are uploaded before the step, and the velocity of those rows is read back after it, for
 //! the interpolation, each packed into one transfer. A fluid-only run (Couette, Poiseuille with its uniform body force) moves
@@ -211,7 +211,11 @@ pub struct GpuFluid<S: GpuStorage> {
     dev: Arc<GpuDevice>,
     kernel: Mutex<Kernel>,
     f: Buffer<S>,
+    /// The second lattice (two lattices only; a placeholder for the AA pattern).
     g: Buffer<S>,
+    streaming: Streaming,
+    /// AA only: the populations are in the swapped layout (after an odd AA step).
+    swapped: bool,
     /// The force of the forced rows, packed in slot order ([`Self::slots`]).
     force_buf: Buffer<f64>,
     /// Per row y + ny z: its slot in the packed force and velocity, −1 where no force acts.
@@ -243,28 +247,45 @@ pub fn new_fluid<S: GpuStorage>(
     size: [usize; 3],
     tau: f64,
     boundary: ZBoundary,
+    streaming: Streaming,
 ) -> Result<Box<dyn FluidSolver>, String> {
-    Ok(Box::new(GpuFluid::<S>::new(
+    Ok(Box::new(GpuFluid::<S>::with_streaming(
         GpuDevice::open()?,
         size,
         tau,
         boundary,
+        streaming,
     )?))
 }
 
 impl<S: GpuStorage> GpuFluid<S> {
+    /// A fluid in the AA pattern (in place, one lattice: the CPU's default).
     pub fn new(
         dev: Arc<GpuDevice>,
         size: [usize; 3],
         tau: f64,
         boundary: ZBoundary,
     ) -> Result<Self, String> {
+        Self::with_streaming(dev, size, tau, boundary, Streaming::Aa)
+    }
+
+    /// A fluid with the given streaming pattern: the same numbers either way, bit for bit.
+    pub fn with_streaming(
+        dev: Arc<GpuDevice>,
+        size: [usize; 3],
+        tau: f64,
+        boundary: ZBoundary,
+        streaming: Streaming,
+    ) -> Result<Self, String> {
         let [nx, ny, nz] = size;
         let cells = nx * ny * nz;
         let program = dev.program(S::OPTIONS)?;
         let kernel = Kernel::create(&program, "lb_step").map_err(|e| e.to_string())?;
         let f = dev.buffer::<S>(Q * cells, false)?;
-        let g = dev.buffer::<S>(Q * cells, false)?;
+        let g = match streaming {
+            Streaming::TwoLattice => dev.buffer::<S>(Q * cells, false)?,
+            Streaming::Aa => dev.buffer::<S>(1, false)?,
+        };
         let force_buf = dev.buffer::<f64>(3 * cells, true)?;
         let mut slot_buf = dev.buffer::<i32>(ny * nz, true)?;
         let vel_buf = dev.buffer::<f64>(3 * cells, false)?;
@@ -276,6 +297,8 @@ impl<S: GpuStorage> GpuFluid<S> {
             kernel: Mutex::new(kernel),
             f,
             g,
+            streaming,
+            swapped: false,
             force_buf,
             slot_buf,
             vel_buf,
@@ -338,6 +361,7 @@ impl<S: GpuStorage> GpuFluid<S> {
         let vals: Vec<S> = bytes.chunks_exact(S::BYTES).map(S::read_le).collect();
         self.dev.write(&mut self.f, 0, &vals)?;
         self.steps = steps;
+        self.swapped = false;
         *self.mirror.lock().unwrap() = None;
         Ok(())
     }
@@ -345,11 +369,45 @@ impl<S: GpuStorage> GpuFluid<S> {
     fn download_populations(&self) -> Result<Vec<u8>, String> {
         let mut vals = vec![S::default(); Q * self.cells_()];
         self.dev.read(&self.f, 0, &mut vals)?;
+        if self.swapped {
+            vals = self.canonical(&vals);
+        }
         let mut out = Vec::with_capacity(vals.len() * S::BYTES);
         for v in vals {
             v.write_le(&mut out);
         }
         Ok(out)
+    }
+
+    /// The canonical populations from the AA pattern's swapped layout: f*_k(x) is in slot
+    /// (k̄, x + c_k), or in slot (k, x) where x + c_k lies beyond a wall (src/fluid/aa.rs).
+    fn canonical(&self, raw: &[S]) -> Vec<S> {
+        let [nx, ny, nz] = self.size;
+        let cells = self.cells_();
+        let walls = matches!(self.boundary, ZBoundary::Walls { .. });
+        let wrap =
+            |v: usize, c: i32, n: usize| (v as isize + c as isize).rem_euclid(n as isize) as usize;
+        let mut out = vec![S::default(); raw.len()];
+        for k in 0..Q {
+            let c = crate::lattice::C[k];
+            for z in 0..nz {
+                let zt = z as isize + c[2] as isize;
+                let through_wall = walls && (zt < 0 || zt >= nz as isize);
+                for y in 0..ny {
+                    for x in 0..nx {
+                        let idx = x + nx * (y + ny * z);
+                        out[k * cells + idx] = if through_wall {
+                            raw[k * cells + idx]
+                        } else {
+                            let t = wrap(x, c[0], nx)
+                                + nx * (wrap(y, c[1], ny) + ny * wrap(z, c[2], nz));
+                            raw[crate::lattice::OPP[k] * cells + t]
+                        };
+                    }
+                }
+            }
+        }
+        out
     }
 
     fn cells_(&self) -> usize {
@@ -416,6 +474,16 @@ impl<S: GpuStorage> GpuFluid<S> {
         };
         let keep: cl_int = (!self.step_u.is_empty()) as cl_int;
         let omega: cl_double = 1.0 / self.tau;
+        let mode: cl_int = match (self.streaming, self.swapped) {
+            (Streaming::TwoLattice, _) => 0,
+            (Streaming::Aa, false) => 1,
+            (Streaming::Aa, true) => 2,
+        };
+        // The AA pattern reads and writes the one lattice.
+        let dst = match self.streaming {
+            Streaming::TwoLattice => &self.g,
+            Streaming::Aa => &self.f,
+        };
         let (nxi, nyi, nzi) = (nx as cl_int, ny as cl_int, nz as cl_int);
         let (wbi, wti): (cl_int, cl_int) = (wb, wt);
         {
@@ -425,7 +493,7 @@ impl<S: GpuStorage> GpuFluid<S> {
             // every buffer holds what the global range [nx, ny, nz] indexes.
             unsafe {
                 ek.set_arg(&self.f)
-                    .set_arg(&self.g)
+                    .set_arg(dst)
                     .set_arg(&self.force_buf)
                     .set_arg(&self.slot_buf)
                     .set_arg(&self.vel_buf)
@@ -435,6 +503,7 @@ impl<S: GpuStorage> GpuFluid<S> {
                     .set_arg(&nyi)
                     .set_arg(&nzi)
                     .set_arg(&omega)
+                    .set_arg(&mode)
                     .set_arg(&wbi)
                     .set_arg(&wti);
                 for v in ub.iter().chain(&ut) {
@@ -445,7 +514,10 @@ impl<S: GpuStorage> GpuFluid<S> {
                     .map_err(|e| format!("the fluid kernel on `{}`: {e}", self.dev.name))?;
             }
         }
-        std::mem::swap(&mut self.f, &mut self.g);
+        match self.streaming {
+            Streaming::TwoLattice => std::mem::swap(&mut self.f, &mut self.g),
+            Streaming::Aa => self.swapped = !self.swapped,
+        }
         self.steps += 1;
         if !self.step_u.is_empty() && !self.slots.is_empty() {
             // The velocity of the forced rows, for the interpolation: one packed read.

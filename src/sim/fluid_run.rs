@@ -76,8 +76,8 @@ pub fn build_fluid_in(
 fn gpu_fluid(dom: &crate::config::Domain, boundary: ZBoundary) -> Result<Box<dyn FluidSolver>> {
     use crate::fluid::storage::Precision;
     match dom.precision {
-        Precision::F64 => crate::gpu::new_fluid::<f64>(dom.size, dom.tau, boundary),
-        Precision::F32 => crate::gpu::new_fluid::<f32>(dom.size, dom.tau, boundary),
+        Precision::F64 => crate::gpu::new_fluid::<f64>(dom.size, dom.tau, boundary, dom.streaming),
+        Precision::F32 => crate::gpu::new_fluid::<f32>(dom.size, dom.tau, boundary, dom.streaming),
     }
     .map_err(anyhow::Error::msg)
 }
