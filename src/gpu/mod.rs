@@ -3,11 +3,12 @@
 //!
 //! **What runs where.** The populations live on the device and never come back during a run
 //! but at output, checkpoint and diagnostic times. Each step the device runs one kernel
-//! (`lb.cl`: D3Q19 BGK with Guo forcing, in place in the AA pattern or on two lattices, the CPU's collision operation for
-//! operation). The immersed boundary stays on the host for now: the force rows that it wrote
-//! are uploaded before the step, and the velocity of those rows is read back after it, for
-//! the interpolation, each packed into one transfer. A fluid-only run (Couette, Poiseuille with its uniform body force) moves
-//! nothing but the wall exchange, and that only when an output asks for the wall stress.
+//! (`lb.cl`: D3Q19 BGK with Guo forcing, in place in the AA pattern or on two lattices, the
+//! CPU's collision operation for operation). The immersed boundary stays on the host for now:
+//! the force rows that it wrote are uploaded before the step, and the velocity of those rows
+//! is read back after it, for the interpolation, each packed into one transfer. A fluid-only
+//! run (Couette, Poiseuille with its uniform body force) moves nothing but the wall exchange,
+//! and that only when an output asks for the wall stress.
 //!
 //! **Why OpenCL.** One kernel source runs on NVIDIA, AMD and Intel GPUs and, through PoCL, on
 //! the CPU, so the backend is tested where no GPU is (CI installs `pocl-opencl-icd`); the
