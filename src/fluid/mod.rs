@@ -1078,6 +1078,23 @@ impl<S: Storage> Fluid<S> {
     /// pattern) and the step counter; the lattice is then in the canonical layout. The force
     /// field is left as it is: the run rebuilds it before every step.
     pub fn set_raw_populations(&mut self, bytes: &[u8], steps: u64) -> Result<(), String> {
+        self.set_populations_in_layout(bytes, steps, false)
+    }
+
+    /// [`Self::set_raw_populations`] with the bytes in the AA pattern's swapped layout when
+    /// `swapped` (each direction array as the slots hold it after an odd AA step, [`aa`]), as
+    /// an in-place solver elsewhere (the GPU's) keeps them; the lattice is then swapped too, so
+    /// observables and [`Self::export_populations`] give the canonical state. `swapped` needs
+    /// the AA pattern.
+    pub fn set_populations_in_layout(
+        &mut self,
+        bytes: &[u8],
+        steps: u64,
+        swapped: bool,
+    ) -> Result<(), String> {
+        if swapped && self.streaming != Streaming::Aa {
+            return Err("the swapped layout is the AA pattern's; this lattice has two".into());
+        }
         let n = self.cells();
         let expected = Q * n * S::BYTES;
         if bytes.len() != expected {
@@ -1102,7 +1119,7 @@ impl<S: Storage> Fluid<S> {
             }
         }
         self.steps = steps;
-        self.swapped = false;
+        self.swapped = swapped;
         self.step_u_at = u64::MAX;
         Ok(())
     }

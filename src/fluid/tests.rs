@@ -720,3 +720,37 @@ fn checkpoint_files_resume_across_streaming_patterns() {
         }
     }
 }
+
+#[test]
+fn populations_loaded_in_the_swapped_layout_give_the_canonical_state() {
+    // An AA fluid after an odd step holds the swapped layout; its raw slots, loaded into a
+    // fresh AA fluid as swapped, must export the same canonical populations (what the GPU's
+    // host copy relies on), and a two-lattice fluid must refuse the swapped layout.
+    for boundary in [walls(0.01), ZBoundary::Periodic] {
+        let size = [7, 5, 6];
+        let mut a = Fluid::<f64>::with_streaming(size, 0.8, boundary, Streaming::Aa);
+        a.init_couette(1e-3);
+        for _ in 0..3 {
+            a.step();
+        }
+        let (raw, stride) = a.raw_populations();
+        let mut bytes = Vec::new();
+        for i in 0..Q {
+            for row in 0..size[1] * size[2] {
+                let start = i * stride + row * a.pitch;
+                for v in &raw[start..start + size[0]] {
+                    v.write_le(&mut bytes);
+                }
+            }
+        }
+        let mut b = Fluid::<f64>::with_streaming(size, 0.8, boundary, Streaming::Aa);
+        b.set_populations_in_layout(&bytes, a.steps(), true)
+            .unwrap();
+        assert!(
+            b.export_populations() == a.export_populations(),
+            "{boundary:?}"
+        );
+        let mut c = Fluid::<f64>::with_streaming(size, 0.8, boundary, Streaming::TwoLattice);
+        assert!(c.set_populations_in_layout(&bytes, 3, true).is_err());
+    }
+}

@@ -235,8 +235,10 @@ pub struct GpuFluid<S: GpuStorage> {
     /// The velocity of the last step in the forced rows, read back for the interpolation
     /// (empty unless kept, [`FluidSolver::keep_step_velocity`]).
     step_u: Vec<[f64; 3]>,
-    /// The forced rows of the last upload, in slot order.
+    /// The forced rows of the last upload, in slot order, and each row's slot (−1: none) as
+    /// the device holds it.
     slots: Vec<usize>,
+    row_slot: Vec<i32>,
     /// Host staging of the packed rows (force up, velocity down).
     staging: Vec<f64>,
     /// A host copy of the populations for the observables, with the step it was taken at.
@@ -291,7 +293,7 @@ impl<S: GpuStorage> GpuFluid<S> {
         let mut slot_buf = dev.buffer::<i32>(ny * nz, true)?;
         let vel_buf = dev.buffer::<f64>(3 * cells, false)?;
         let mut wall_buf = dev.buffer::<f64>(10 * nx * ny, false)?;
-        dev.write(&mut slot_buf, 0, &vec![-1i32; ny * nz])?;
+        dev.write(&mut slot_buf, 0, &vec![-1; ny * nz])?;
         dev.write(&mut wall_buf, 0, &vec![0.0; 10 * nx * ny])?;
         let mut fl = Self {
             dev,
@@ -312,6 +314,7 @@ impl<S: GpuStorage> GpuFluid<S> {
             uploaded_uniform: Some(None),
             step_u: Vec::new(),
             slots: Vec::new(),
+            row_slot: vec![-1; ny * nz],
             staging: Vec::new(),
             mirror: Mutex::new(None),
         };
@@ -324,19 +327,15 @@ impl<S: GpuStorage> GpuFluid<S> {
         self.dev.name()
     }
 
-    /// The device it runs on.
-    pub fn device(&self) -> &Arc<GpuDevice> {
-        &self.dev
-    }
-
     /// Waits until every step asked for has run on the device (for timing).
     pub fn finish(&self) -> Result<(), String> {
         self.dev.queue.finish().map_err(|e| e.to_string())
     }
 
-    /// A host fluid of the same lattice (two lattices: the canonical layout at every step).
+    /// A host fluid of the same lattice, in the AA pattern: it takes the device's populations
+    /// in either layout ([`Fluid::set_populations_in_layout`]).
     fn host_fluid(&self) -> Fluid<S> {
-        Fluid::<S>::with_streaming(self.size, self.tau, self.boundary, Streaming::TwoLattice)
+        Fluid::<S>::with_streaming(self.size, self.tau, self.boundary, Streaming::Aa)
     }
 
     /// Initialises the populations through a host fluid (`init` on it), then uploads them.
@@ -367,48 +366,15 @@ impl<S: GpuStorage> GpuFluid<S> {
         Ok(())
     }
 
-    fn download_populations(&self) -> Result<Vec<u8>, String> {
+    /// The populations as the device holds them (in the swapped layout after an odd AA step).
+    fn download_raw(&self) -> Result<Vec<u8>, String> {
         let mut vals = vec![S::default(); Q * self.cells_()];
         self.dev.read(&self.f, 0, &mut vals)?;
-        if self.swapped {
-            vals = self.canonical(&vals);
-        }
         let mut out = Vec::with_capacity(vals.len() * S::BYTES);
         for v in vals {
             v.write_le(&mut out);
         }
         Ok(out)
-    }
-
-    /// The canonical populations from the AA pattern's swapped layout: f*_k(x) is in slot
-    /// (k̄, x + c_k), or in slot (k, x) where x + c_k lies beyond a wall (src/fluid/aa.rs).
-    fn canonical(&self, raw: &[S]) -> Vec<S> {
-        let [nx, ny, nz] = self.size;
-        let cells = self.cells_();
-        let walls = matches!(self.boundary, ZBoundary::Walls { .. });
-        let wrap =
-            |v: usize, c: i32, n: usize| (v as isize + c as isize).rem_euclid(n as isize) as usize;
-        let mut out = vec![S::default(); raw.len()];
-        for k in 0..Q {
-            let c = crate::lattice::C[k];
-            for z in 0..nz {
-                let zt = z as isize + c[2] as isize;
-                let through_wall = walls && (zt < 0 || zt >= nz as isize);
-                for y in 0..ny {
-                    for x in 0..nx {
-                        let idx = x + nx * (y + ny * z);
-                        out[k * cells + idx] = if through_wall {
-                            raw[k * cells + idx]
-                        } else {
-                            let t = wrap(x, c[0], nx)
-                                + nx * (wrap(y, c[1], ny) + ny * wrap(z, c[2], nz));
-                            raw[crate::lattice::OPP[k] * cells + t]
-                        };
-                    }
-                }
-            }
-        }
-        out
     }
 
     fn cells_(&self) -> usize {
@@ -424,10 +390,8 @@ impl<S: GpuStorage> GpuFluid<S> {
                 Some((_, h)) => h,
                 None => self.host_fluid(),
             };
-            let bytes = self
-                .download_populations()
-                .unwrap_or_else(|e| panic!("GPU fluid: {e}"));
-            h.set_raw_populations(&bytes, self.steps)
+            let bytes = Self::fail(self.download_raw());
+            h.set_populations_in_layout(&bytes, self.steps, self.swapped)
                 .expect("the device holds the lattice's populations");
             h.force = self.force.clone();
             *m = Some((self.steps, h));
@@ -442,16 +406,22 @@ impl<S: GpuStorage> GpuFluid<S> {
         if uniform_only && self.uploaded_uniform == Some(self.force.uniform()) {
             return Ok(());
         }
-        let [nx, ny, nz] = self.size;
+        let nx = self.size[0];
         self.slots.clear();
-        let mut slot = vec![-1i32; ny * nz];
-        for (r, s) in slot.iter_mut().enumerate() {
-            if self.force.row_active(r) {
-                *s = self.slots.len() as i32;
+        let mut changed = false;
+        for (r, s) in self.row_slot.iter_mut().enumerate() {
+            let new = if self.force.row_active(r) {
                 self.slots.push(r);
-            }
+                self.slots.len() as i32 - 1
+            } else {
+                -1
+            };
+            changed |= *s != new;
+            *s = new;
         }
-        self.dev.write(&mut self.slot_buf, 0, &slot)?;
+        if changed {
+            self.dev.write(&mut self.slot_buf, 0, &self.row_slot)?;
+        }
         let cells = self.force.cells();
         self.staging.clear();
         for &r in &self.slots {
@@ -637,7 +607,12 @@ impl<S: GpuStorage> FluidSolver for GpuFluid<S> {
         S::NAME
     }
     fn export_populations(&self) -> Vec<u8> {
-        Self::fail(self.download_populations())
+        if self.swapped {
+            // the CPU's mapping from the swapped layout to the canonical one
+            self.with_host(|h| h.export_populations())
+        } else {
+            Self::fail(self.download_raw())
+        }
     }
     fn import_populations(&mut self, bytes: &[u8], steps: u64) -> Result<(), String> {
         self.upload_populations(bytes, steps)
