@@ -456,6 +456,82 @@ fn binary_capsule_run_with_too_stiff_a_membrane_stops_with_its_rows_intact() {
     }
 }
 
+/// A failing state whose viscous tension alternates between faces is diagnosed as the face
+/// mode of the membrane viscosity (with the remedies), a smooth one is not, and without
+/// viscous tension there is nothing to say.
+#[test]
+fn a_face_alternating_viscous_tension_is_diagnosed_as_the_face_mode() {
+    use capsflow::sim::stability::face_mode_diagnosis;
+    let k_s = 1e-3;
+    let mut params = MembraneParams::skalak(k_s, k_s);
+    params.mu_m = 1.0;
+    params.e_m = Some(0.3);
+    let mut caps = Capsules::new(params).unwrap();
+    let t = caps
+        .add_template(Mesh::icosphere(8, 5.0, [0.0; 3]).unwrap())
+        .unwrap();
+    caps.add_capsule(t, [8.0, 8.0, 8.0]).unwrap();
+    let mut sys = system([16, 16, 16], caps, KernelKind::TwoPoint, false);
+    // no viscous stress yet
+    assert_eq!(face_mode_diagnosis(&sys), None);
+    let base = sys.capsules.export_viscous_state();
+    // S_M per face (reference frame): the same isotropic stress everywhere, or its sign
+    // flipped at random from face to face
+    let with = |sign: &dyn Fn(usize) -> f64| -> Vec<f64> {
+        base.chunks(6)
+            .enumerate()
+            .flat_map(|(f, s)| {
+                let a = 1e-3 * sign(f);
+                [a, 0.0, a, s[3], s[4], s[5]]
+            })
+            .collect()
+    };
+    sys.capsules.import_viscous_state(&with(&|_| 1.0)).unwrap();
+    assert_eq!(face_mode_diagnosis(&sys), None);
+    let flip = |f: usize| if (f * 2654435761) % 7 < 3 { -1.0 } else { 1.0 };
+    sys.capsules.import_viscous_state(&with(&flip)).unwrap();
+    let d = face_mode_diagnosis(&sys).expect("an alternating tension");
+    for part in [
+        "face-mode ratio r = ",
+        "face-scale mode",
+        "ibm.self_mobility_scale (now 64",
+    ] {
+        assert!(d.contains(part), "missing {part:?} in: {d}");
+    }
+}
+
+/// The dense Bq = 50 suspension at Ca = 1 with a small self-mobility scale fails by the face
+/// mode (after 1650 steps, 0.55 t*, on 2026-12-21): the density stop's message carries the
+/// diagnosis, and so does `diagnostic.json`. About a minute on two quiet cores.
+#[test]
+#[ignore]
+fn dense_viscous_suspension_failing_by_the_face_mode_says_so() {
+    let dir = tmp("face_mode");
+    let config = include_str!("../examples/dense_small.toml")
+        .replace("capillary = 0.2", "capillary = 1.0")
+        .replace("boussinesq = 0.0", "boussinesq = 50.0")
+        .replace(
+            "kernel = \"two_point\"",
+            "kernel = \"two_point\"\nself_mobility_scale = 16.0",
+        )
+        .replace("duration = 4.0", "duration = 1.0");
+    assert!(config.contains("self_mobility_scale = 16.0") && config.contains("boussinesq = 50.0"));
+    let o = run(&config, &dir);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    for p in [
+        "unstable at step",
+        "face-mode ratio r = ",
+        "face-scale mode",
+        "(now 16",
+    ] {
+        assert!(err.contains(p), "missing {p:?} in {err}");
+    }
+    let j = diagnostic(&dir);
+    let d = j["instability"]["diagnosis"].as_str().unwrap();
+    assert!(d.contains("face-scale mode"), "{d}");
+}
+
 #[test]
 fn stability_limits_are_configurable_and_range_checked() {
     let base = "[domain]\nsize = [8, 6, 10]\n[flow]\nshear_rate = 1e-3\n[run]\nsteps = 5\noutput_every = 5\n";

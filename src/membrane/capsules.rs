@@ -56,6 +56,8 @@ pub struct Template {
     pub mesh: Mesh,
     /// Reference geometry of `mesh`.
     pub reference: Reference,
+    /// The edge neighbours of each face ([`super::face_mode::edge_neighbours`]).
+    pub face_neighbours: Vec<[u32; 3]>,
 }
 
 impl Template {
@@ -63,7 +65,12 @@ impl Template {
     pub fn new(mesh: Mesh) -> Result<Self, MeshError> {
         mesh.validate()?;
         let reference = Reference::new(&mesh.vertices, &mesh.faces);
-        Ok(Template { mesh, reference })
+        let face_neighbours = super::face_mode::edge_neighbours(&mesh.faces);
+        Ok(Template {
+            mesh,
+            reference,
+            face_neighbours,
+        })
     }
 }
 /// Keeps the entries i of `v` with `keep[i]`, in order.
@@ -430,6 +437,19 @@ impl Capsules {
                 },
             )
             .reduce(|| 0.0, f64::max)
+    }
+
+    /// How much the viscous tension alternates between neighbouring faces, summed over every
+    /// capsule ([`super::face_mode`]).
+    pub fn face_mode(&self) -> super::face_mode::FaceMode {
+        let mut fm = super::face_mode::FaceMode::default();
+        let mut t = Vec::new();
+        for c in 0..self.len() {
+            t.clear();
+            t.extend(self.face_fields(c).iter().map(|f| f.viscous_tension));
+            fm.add(&t, &self.templates[self.template_of[c]].face_neighbours);
+        }
+        fm
     }
 
     /// Potential energy of capsule `c` at the current positions (no state change).

@@ -10,6 +10,7 @@
 //!   P → nodal forces; laws in [`skalak`] and [`neo_hookean`].
 //! * [`maxwell_viscosity`]: the standard-linear-solid membrane viscosity (Maxwell branch).
 //! * [`self_mobility`]: the semi-implicit node move of the membrane viscosity.
+//! * [`face_mode`]: how much the viscous tension alternates between faces (failure diagnosis).
 //! * [`volume`]: volume and global-area penalties.
 //! * [`capsules`]: all capsules in flat arrays and the parallel, deterministic force pass.
 //! * [`bench`](mod@bench): timing of the force pass and the shape analysis.
@@ -18,6 +19,7 @@
 pub mod bench;
 pub mod bending;
 pub mod capsules;
+pub mod face_mode;
 pub mod force_pass;
 pub mod law;
 pub mod maxwell_viscosity;

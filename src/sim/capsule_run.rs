@@ -531,6 +531,10 @@ impl driver::Stepper for CapsuleRun {
         }
         Ok(vec![fluid, membranes])
     }
+    fn diagnosis(&self) -> Option<String> {
+        // the capsules were gathered by `diagnostic`
+        crate::sim::stability::face_mode_diagnosis(&self.sys)
+    }
     fn sync_outputs(&mut self) -> Result<()> {
         self.fluid_out.sync()?;
         self.caps_csv.sync().context("syncing capsules.csv")?;

@@ -25,6 +25,11 @@ pub trait Stepper {
     fn diagnostic(&mut self, dir: &Path) -> Result<Vec<PathBuf>>;
     /// Forces the rows written so far to disk.
     fn sync_outputs(&mut self) -> Result<()>;
+    /// What the current (failing) state shows about the cause of an instability beyond the
+    /// check that stopped it ([`Instability::diagnosis`]); after [`Stepper::diagnostic`].
+    fn diagnosis(&self) -> Option<String> {
+        None
+    }
     /// The state after `step`.
     fn checkpoint(&mut self, step: u64) -> Checkpoint;
     /// Lattice cells (for MLUPS).
@@ -411,6 +416,7 @@ fn diagnose(st: &mut dyn Stepper, dir: &Path, e: anyhow::Error) -> anyhow::Error
         .with_context(|| format!("creating {}", diag.display()))
         .and_then(|()| st.diagnostic(&diag))
         .and_then(|files| {
+            inst.diagnosis = st.diagnosis();
             let json = serde_json::json!({
                 "instability": &inst,
                 "files": files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>(),

@@ -32,6 +32,12 @@
 //! at d ≳ 0.3 Δx in a stable run; a node at 0.05 Δx of another capsule's node (where the
 //! repulsion is 400 ε̄) or inside another capsule means the contact has failed.
 //!
+//! **Diagnosis.** Whichever check stops a run, the failing state can point to a cause of its
+//! own ([`Instability::diagnosis`]): with membrane viscosity, a viscous tension that alternates
+//! from face to face ([`face_mode_diagnosis`]) is the face-scale mode of the viscous move
+//! (docs/validation.md §6), which grows until the fluid's density or Mach limit trips, and for
+//! which those checks' usual advice (a lower Re) makes things worse.
+//!
 //! **Overlap test**: [`crate::contact::overlap`] (winding numbers, only for the nodes that can
 //! be inside another capsule).
 
@@ -201,6 +207,9 @@ pub struct Instability {
     pub location: Location,
     /// What usually causes it and what to change.
     pub cause: &'static str,
+    /// What the failing state shows beyond the check that stopped it, when it points to a
+    /// cause of its own ([`face_mode_diagnosis`]); set with the diagnostic snapshot.
+    pub diagnosis: Option<String>,
     /// The folder of the diagnostic snapshot, once written.
     pub snapshot: Option<PathBuf>,
     /// Why the snapshot could not be written, if it could not.
@@ -222,6 +231,9 @@ impl fmt::Display for Instability {
             self.limit,
             self.cause
         )?;
+        if let Some(d) = &self.diagnosis {
+            write!(f, "\n{d}")?;
+        }
         if let Some(p) = &self.snapshot {
             write!(
                 f,
@@ -384,9 +396,36 @@ fn instability(
         limit,
         location,
         cause,
+        diagnosis: None,
         snapshot: None,
         snapshot_error: None,
     }
+}
+
+/// The diagnosis of a failed run with membrane viscosity whose viscous tension is dominated
+/// by the face-to-face mode ([`crate::membrane::face_mode`]: r above
+/// [`crate::membrane::face_mode::FACE_MODE_RATIO`]), naming the remedies measured in
+/// docs/validation.md §4 and §6; `None` when the tension is smooth or there is none.
+pub fn face_mode_diagnosis(sys: &Coupled) -> Option<String> {
+    use crate::membrane::face_mode::FACE_MODE_RATIO;
+    use crate::membrane::self_mobility::ViscousMove;
+    let r = sys.capsules.face_mode().ratio().filter(|r| r.is_finite())?;
+    if r <= FACE_MODE_RATIO {
+        return None;
+    }
+    let scale = match sys.viscous_move {
+        ViscousMove::SelfMobility { scale, .. } => format!("now {scale}"),
+        ViscousMove::Explicit => "the explicit move is in use".into(),
+    };
+    Some(format!(
+        "The membranes' viscous tension alternates from face to face (face-mode ratio r = {r:.2}; a \
+         smooth tension gives 0.2–0.35): this is the face-scale mode of the membrane viscosity, which \
+         grows by a constant factor per step until the membrane crumples, not a force too stiff for \
+         the fluid. A lower Re makes it come sooner. What holds it longer (docs/validation.md §4, \
+         §6): a larger ibm.self_mobility_scale ({scale}; 256 instead of 64 took the dense \
+         Ca = 1 case from 1.7 to 5.65 t*, and moves μ_r by about 3 %), ibm.kernel = \"peskin3\", \
+         or a mesh with edges nearer 1 Δx."
+    ))
 }
 
 /// Every membrane node is finite (cheap: run before every coupled step).
