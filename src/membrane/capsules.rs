@@ -56,8 +56,6 @@ pub struct Template {
     pub mesh: Mesh,
     /// Reference geometry of `mesh`.
     pub reference: Reference,
-    /// The edge neighbours of each face ([`super::face_mode::edge_neighbours`]).
-    pub face_neighbours: Vec<[u32; 3]>,
 }
 
 impl Template {
@@ -65,12 +63,7 @@ impl Template {
     pub fn new(mesh: Mesh) -> Result<Self, MeshError> {
         mesh.validate()?;
         let reference = Reference::new(&mesh.vertices, &mesh.faces);
-        let face_neighbours = super::face_mode::edge_neighbours(&mesh.faces);
-        Ok(Template {
-            mesh,
-            reference,
-            face_neighbours,
-        })
+        Ok(Template { mesh, reference })
     }
 }
 /// Keeps the entries i of `v` with `keep[i]`, in order.
@@ -440,14 +433,20 @@ impl Capsules {
     }
 
     /// How much the viscous tension alternates between neighbouring faces, summed over every
-    /// capsule ([`super::face_mode`]).
+    /// capsule ([`super::face_mode`]). For the diagnosis of a failed run: the face adjacency
+    /// is built here, once per template, not kept.
     pub fn face_mode(&self) -> super::face_mode::FaceMode {
+        let neighbours: Vec<Vec<[u32; 3]>> = self
+            .templates
+            .iter()
+            .map(|t| super::face_mode::edge_neighbours(&t.mesh.faces))
+            .collect();
         let mut fm = super::face_mode::FaceMode::default();
         let mut t = Vec::new();
         for c in 0..self.len() {
             t.clear();
             t.extend(self.face_fields(c).iter().map(|f| f.viscous_tension));
-            fm.add(&t, &self.templates[self.template_of[c]].face_neighbours);
+            fm.add(&t, &neighbours[self.template_of[c]]);
         }
         fm
     }

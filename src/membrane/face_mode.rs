@@ -53,8 +53,6 @@ pub struct FaceMode {
     pub alternation2: f64,
     /// Σ_f |τ_f|².
     pub tension2: f64,
-    /// Number of faces summed.
-    pub faces: usize,
 }
 
 impl FaceMode {
@@ -71,12 +69,6 @@ impl FaceMode {
                 self.tension2 += W[k] * t[k] * t[k];
             }
         }
-        self.faces += tension.len();
-    }
-
-    /// a, the RMS alternation (in the units of the tension).
-    pub fn amplitude(&self) -> f64 {
-        (self.alternation2 / self.faces.max(1) as f64).sqrt()
     }
 
     /// r = a / RMS tension; `None` without viscous tension.
