@@ -331,9 +331,17 @@ fn capsule_pass<L: ElasticLaw + ?Sized, const VISC: bool, const VOL: bool>(
                 reference.faces[(base + l).min(n - 1)]
             }))
         };
-        let pts: [[[f64; 3]; 3]; LANES] = std::array::from_fn(|l| corners(x, &fs[l]));
-        let xl: [[Lanes; 3]; 3] =
-            std::array::from_fn(|k| std::array::from_fn(|d| Lanes::from_fn(|l| pts[l][k][d])));
+        // The corners written lane by lane: a temporary array of all corners first costs a
+        // store-forwarding stall per face (docs/performance.md, the face kernel in f32).
+        let mut xl = [[Lanes::splat(0.0); 3]; 3];
+        for (l, f) in fs.iter().enumerate() {
+            let c = corners(x, f);
+            for k in 0..3 {
+                for d in 0..3 {
+                    xl[k][d].0[l] = c[k][d];
+                }
+            }
+        }
         face_kernel::<Lanes, VISC, VOL>(
             &mut out,
             |c| law.response_lanes(c),
@@ -426,8 +434,8 @@ fn capsule_pass32<L: ElasticLaw + ?Sized, const VISC: bool, const VOL: bool>(
             }))
         };
         // Corners relative to the first one, and the capsule origin relative to it, written
-        // lane by lane (a temporary array of all corners, as the f64 pass builds, costs a
-        // store-forwarding stall per face here).
+        // lane by lane (a temporary array of all corners costs a store-forwarding stall per
+        // face).
         let mut xl = [[Lanes32::splat(0.0); 3]; 3];
         let mut o_l = [Lanes32::splat(0.0); 3];
         for (l, f) in fs.iter().enumerate() {
