@@ -49,8 +49,8 @@
 
 use super::law::{deformation_gradient, pk1, pk1_to_nodal_forces};
 use super::mesh::corners;
-use super::reference::Reference;
-use super::tensor::{Mat32, Sym2};
+use super::reference::{FaceRef, Reference};
+use super::tensor::{Lanes, Mat32, Real, Sym2, LANES};
 
 /// How nodes move when the membrane is viscous.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -115,8 +115,108 @@ pub fn freeze(
     }));
 }
 
+/// [`FrozenFace`] of `LANES` consecutive faces, one per lane, for [`tangent_apply_lanes`].
+#[derive(Clone, Copy, Debug)]
+pub struct FrozenLanes {
+    f: Mat32<Lanes>,
+    ci: Sym2<Lanes>,
+    j: Lanes,
+}
+
+/// The frozen faces in blocks of `LANES` (the last block's padding lanes repeat its last face).
+pub fn freeze_lanes(frozen: &[FrozenFace], out: &mut Vec<FrozenLanes>) {
+    out.clear();
+    let n = frozen.len();
+    out.extend((0..n.div_ceil(LANES)).map(|b| {
+        let at = |l: usize| &frozen[(b * LANES + l).min(n - 1)];
+        FrozenLanes {
+            f: std::array::from_fn(|a| std::array::from_fn(|k| Lanes::from_fn(|l| at(l).f[a][k]))),
+            ci: Sym2::new(
+                Lanes::from_fn(|l| at(l).ci.xx),
+                Lanes::from_fn(|l| at(l).ci.xy),
+                Lanes::from_fn(|l| at(l).ci.yy),
+            ),
+            j: Lanes::from_fn(|l| at(l).j),
+        }
+    }));
+}
+
+/// Entry (k, l) of FᵀδF (a function, not a closure, so that it is always inlined).
+#[inline(always)]
+fn ft_df<T: Real>(f: &Mat32<T>, df: &Mat32<T>, k: usize, l: usize) -> T {
+    f[0][k] * df[0][l] + f[1][k] * df[1][l] + f[2][k] * df[2][l]
+}
+
+/// One face's δφ for the displacement gradient δF: δC = FᵀδF + δFᵀF, δS = J C⁻¹ δC C⁻¹ and
+/// the nodal forces of F δS; generic over the scalar, so that the scalar and the lane products
+/// give bitwise the same face terms.
+#[inline(always)]
+fn tangent_face<T: Real>(
+    f: &Mat32<T>,
+    ci: Sym2<T>,
+    j: T,
+    df: &Mat32<T>,
+    r: &FaceRef<T>,
+) -> [[T; 3]; 3] {
+    let two = T::splat(2.0);
+    let dc = Sym2::new(
+        two * ft_df(f, df, 0, 0),
+        ft_df(f, df, 0, 1) + ft_df(f, df, 1, 0),
+        two * ft_df(f, df, 1, 1),
+    );
+    let ds = ci.sandwich(dc).scale(j);
+    pk1_to_nodal_forces(&pk1(f, ds), r)
+}
+
+/// [`tangent_apply`] on `LANES` faces at a time (the layout of the force pass): bitwise the
+/// same result, as each lane does the scalar operations of its face and the nodal sums are
+/// taken in the same face and corner order. `frozen` comes from [`freeze_lanes`].
+pub fn tangent_apply_lanes(
+    reference: &Reference,
+    faces: &[[u32; 3]],
+    frozen: &[FrozenLanes],
+    w: &[[f64; 3]],
+    out: &mut [[f64; 3]],
+) {
+    out.iter_mut().for_each(|o| *o = [0.0; 3]);
+    let n = faces.len();
+    let pre = reference.lanes.len() == n / LANES;
+    for (b, fz) in frozen.iter().enumerate() {
+        let base = b * LANES;
+        let m = LANES.min(n - base);
+        let fs: [[u32; 3]; LANES] = std::array::from_fn(|l| faces[(base + l).min(n - 1)]);
+        let r = if pre && m == LANES {
+            reference.lanes[b]
+        } else {
+            FaceRef::gather(&std::array::from_fn(|l| {
+                reference.faces[(base + l).min(n - 1)]
+            }))
+        };
+        let mut wl = [[Lanes::splat(0.0); 3]; 3];
+        for (l, f) in fs.iter().enumerate() {
+            let c = corners(w, f);
+            for k in 0..3 {
+                for d in 0..3 {
+                    wl[k][d].0[l] = c[k][d];
+                }
+            }
+        }
+        let df = deformation_gradient(&wl, &r);
+        let phi = tangent_face(&fz.f, fz.ci, fz.j, &df, &r);
+        for (l, f) in fs.iter().enumerate().take(m) {
+            for k in 0..3 {
+                let o = &mut out[f[k] as usize];
+                // K w = −δφ
+                o[0] -= phi[k][0].0[l];
+                o[1] -= phi[k][1].0[l];
+                o[2] -= phi[k][2].0[l];
+            }
+        }
+    }
+}
+
 /// out = K w, the unit-modulus tangent of the Maxwell branch (module docs), for the faces frozen
-/// in `frozen`.
+/// in `frozen` (one face at a time; the solve uses [`tangent_apply_lanes`]).
 pub fn tangent_apply(
     reference: &Reference,
     faces: &[[u32; 3]],
@@ -127,14 +227,7 @@ pub fn tangent_apply(
     out.iter_mut().for_each(|o| *o = [0.0; 3]);
     for ((f, r), fz) in faces.iter().zip(&reference.faces).zip(frozen) {
         let df = deformation_gradient(&corners(w, f), r);
-        // δC = FᵀδF + δFᵀF
-        let a = |k: usize, l: usize| {
-            fz.f[0][k] * df[0][l] + fz.f[1][k] * df[1][l] + fz.f[2][k] * df[2][l]
-        };
-        let dc = Sym2::new(2.0 * a(0, 0), a(0, 1) + a(1, 0), 2.0 * a(1, 1));
-        // δS = J C⁻¹ δC C⁻¹
-        let ds = fz.ci.sandwich(dc).scale(fz.j);
-        let phi = pk1_to_nodal_forces(&pk1(&fz.f, ds), r);
+        let phi = tangent_face(&fz.f, fz.ci, fz.j, &df, r);
         for k in 0..3 {
             let o = &mut out[f[k] as usize];
             // K w = −δφ
@@ -216,6 +309,7 @@ fn dot(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
 #[derive(Clone, Debug, Default)]
 pub struct Scratch {
     frozen: Vec<FrozenFace>,
+    frozen_lanes: Vec<FrozenLanes>,
     r: Vec<[f64; 3]>,
     z: Vec<[f64; 3]>,
     p: Vec<[f64; 3]>,
@@ -250,6 +344,7 @@ pub fn solve_move(
 ) -> SolveStats {
     let n = x.len();
     freeze(reference, faces, x, &mut s.frozen);
+    freeze_lanes(&s.frozen, &mut s.frozen_lanes);
     for v in [&mut s.r, &mut s.z, &mut s.p, &mut s.q] {
         v.clear();
         v.resize(n, [0.0; 3]);
@@ -267,7 +362,7 @@ pub fn solve_move(
     }
     // b = M⁻¹ u − (1 − a) φ_v ; x0 = dx as given (u plus a guess of the slip δ = x0 − u)
     //   ⇒  r0 = b − A x0 = −(1 − a) φ_v − M⁻¹ δ − G K x0
-    tangent_apply(reference, faces, &s.frozen, dx, &mut s.q);
+    tangent_apply_lanes(reference, faces, &s.frozen_lanes, dx, &mut s.q);
     let mut bnorm = 0.0;
     for i in 0..n {
         let b: [f64; 3] = std::array::from_fn(|a| u[i][a] / mobility[i] - relax * phi_v[i][a]);
@@ -284,7 +379,7 @@ pub fn solve_move(
     let target = tolerance * tolerance * bnorm;
     let mut it = 0;
     while rz > target && it < max_iterations {
-        tangent_apply(reference, faces, &s.frozen, &s.p, &mut s.q);
+        tangent_apply_lanes(reference, faces, &s.frozen_lanes, &s.p, &mut s.q);
         for i in 0..n {
             for a in 0..3 {
                 s.q[i][a] = s.p[i][a] / mobility[i] + gain * s.q[i][a];
@@ -492,6 +587,26 @@ mod tests {
             err < 1e-7 * scale,
             "max error {err} against max |Kw| {scale}"
         );
+    }
+
+    /// The lane product is bitwise the face-by-face one (180 faces: 22 full blocks and a
+    /// partial one).
+    #[test]
+    fn self_mobility_tangent_lanes_are_bitwise_the_scalar_product() {
+        let (mesh, reference, x) = deformed(3);
+        let n = x.len();
+        assert_ne!(mesh.faces.len() % LANES, 0);
+        let (mut fz, mut fl) = (Vec::new(), Vec::new());
+        freeze(&reference, &mesh.faces, &x, &mut fz);
+        freeze_lanes(&fz, &mut fl);
+        for seed in 20..23 {
+            let w = random_field(n, seed);
+            let (mut a, mut b) = (vec![[0.0; 3]; n], vec![[1.0; 3]; n]);
+            tangent_apply(&reference, &mesh.faces, &fz, &w, &mut a);
+            tangent_apply_lanes(&reference, &mesh.faces, &fl, &w, &mut b);
+            assert!(a.iter().flatten().any(|v| *v != 0.0));
+            assert_eq!(a, b);
+        }
     }
 
     /// K is symmetric and positive semi-definite, and rigid motions (translations,
