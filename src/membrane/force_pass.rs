@@ -9,7 +9,7 @@ use super::law::{
     cauchy_green, deformation_gradient, pk1, pk1_to_nodal_forces, ElasticLaw, Law, LawResponse,
 };
 use super::maxwell_viscosity::{maxwell_increment, MaxwellLanes, MaxwellState};
-use super::mesh::corners;
+use super::mesh::{block_faces, corner_lanes, corners};
 use super::params::{ForcePrecision, Model};
 use super::reference::{FaceRef, Reference};
 use super::tensor::{cross, sub3, Lanes, Lanes32, Mat32, Real, Sym2, LANES, LANES32};
@@ -317,31 +317,12 @@ fn capsule_pass<L: ElasticLaw + ?Sized, const VISC: bool, const VOL: bool>(
     let n = faces.len();
     let o_l = o.map(Lanes::splat);
     let mut out = FaceOut::<Lanes>::zero();
-    let pre = reference.lanes.len() == n / LANES;
     for (j, st) in states.iter_mut().enumerate() {
+        let (fs, m) = block_faces(faces, j);
         let base = j * LANES;
-        let m = LANES.min(n - base);
-        // the padding lanes of the last block repeat the last face; they are not scattered
-        let fs: [[u32; 3]; LANES] = std::array::from_fn(|l| faces[(base + l).min(n - 1)]);
         let a0: [f64; LANES] = std::array::from_fn(|l| reference.faces[(base + l).min(n - 1)].a0);
-        let r = if pre && m == LANES {
-            reference.lanes[j]
-        } else {
-            FaceRef::gather(&std::array::from_fn(|l| {
-                reference.faces[(base + l).min(n - 1)]
-            }))
-        };
-        // The corners written lane by lane: a temporary array of all corners first costs a
-        // store-forwarding stall per face (docs/performance.md, the face kernel in f32).
-        let mut xl = [[Lanes::splat(0.0); 3]; 3];
-        for (l, f) in fs.iter().enumerate() {
-            let c = corners(x, f);
-            for k in 0..3 {
-                for d in 0..3 {
-                    xl[k][d].0[l] = c[k][d];
-                }
-            }
-        }
+        let r = reference.lanes_of(j);
+        let xl = corner_lanes(x, &fs);
         face_kernel::<Lanes, VISC, VOL>(
             &mut out,
             |c| law.response_lanes(c),

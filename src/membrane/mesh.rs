@@ -13,7 +13,7 @@
 //!
 //! Readers and writers for OFF, OBJ, STL and PLY live in [`crate::membrane::mesh_io`].
 
-use super::tensor::{add3, cross, dot, norm3, scale3, sub3};
+use super::tensor::{add3, cross, dot, norm3, scale3, sub3, Lanes, Real, LANES};
 use std::collections::HashMap;
 use thiserror::Error;
 
@@ -399,6 +399,34 @@ impl Mesh {
 #[inline]
 pub fn corners(x: &[[f64; 3]], f: &[u32; 3]) -> [[f64; 3]; 3] {
     [x[f[0] as usize], x[f[1] as usize], x[f[2] as usize]]
+}
+
+/// The faces of lane block `b` (`LANES` consecutive faces; the padding lanes of a last, partial
+/// block repeat its last face) and how many of them are real.
+#[inline(always)]
+pub fn block_faces(faces: &[[u32; 3]], b: usize) -> ([[u32; 3]; LANES], usize) {
+    let (n, base) = (faces.len(), b * LANES);
+    (
+        std::array::from_fn(|l| faces[(base + l).min(n - 1)]),
+        LANES.min(n - base),
+    )
+}
+
+/// The corner positions of the faces `fs`, one face per lane, written lane by lane: a
+/// temporary array of all corners costs a store-forwarding stall per face
+/// (docs/performance.md, the face kernel in f32).
+#[inline(always)]
+pub fn corner_lanes(x: &[[f64; 3]], fs: &[[u32; 3]; LANES]) -> [[Lanes; 3]; 3] {
+    let mut xl = [[Lanes::splat(0.0); 3]; 3];
+    for (l, f) in fs.iter().enumerate() {
+        let c = corners(x, f);
+        for k in 0..3 {
+            for d in 0..3 {
+                xl[k][d].0[l] = c[k][d];
+            }
+        }
+    }
+    xl
 }
 
 /// Signed enclosed volume V = Σ_f x_a · (x_b × x_c) / 6 of a closed mesh with positions `x`.

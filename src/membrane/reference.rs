@@ -103,6 +103,21 @@ impl FaceRef {
 }
 
 impl Reference {
+    /// The reference data of lane block `b` (faces b·LANES …, the padding lanes of a last,
+    /// partial block repeating its last face): the prebuilt [`Reference::lanes`] where the block
+    /// is full and they are built, else gathered.
+    #[inline(always)]
+    pub fn lanes_of(&self, b: usize) -> FaceRef<Lanes> {
+        let n = self.faces.len();
+        if self.lanes.len() == n / LANES && b < n / LANES {
+            self.lanes[b]
+        } else {
+            FaceRef::gather(&std::array::from_fn(|l| {
+                self.faces[(b * LANES + l).min(n - 1)]
+            }))
+        }
+    }
+
     /// Reference geometry of the surface with vertex positions `x` and triangles `faces`.
     /// Works for open patches too (then `volume0` is meaningless).
     pub fn new(x: &[[f64; 3]], faces: &[[u32; 3]]) -> Self {

@@ -48,7 +48,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use super::law::{deformation_gradient, pk1, pk1_to_nodal_forces};
-use super::mesh::corners;
+use super::mesh::{block_faces, corner_lanes, corners};
 use super::reference::{FaceRef, Reference};
 use super::tensor::{Lanes, Mat32, Real, Sym2, LANES};
 
@@ -179,28 +179,10 @@ pub fn tangent_apply_lanes(
     out: &mut [[f64; 3]],
 ) {
     out.iter_mut().for_each(|o| *o = [0.0; 3]);
-    let n = faces.len();
-    let pre = reference.lanes.len() == n / LANES;
     for (b, fz) in frozen.iter().enumerate() {
-        let base = b * LANES;
-        let m = LANES.min(n - base);
-        let fs: [[u32; 3]; LANES] = std::array::from_fn(|l| faces[(base + l).min(n - 1)]);
-        let r = if pre && m == LANES {
-            reference.lanes[b]
-        } else {
-            FaceRef::gather(&std::array::from_fn(|l| {
-                reference.faces[(base + l).min(n - 1)]
-            }))
-        };
-        let mut wl = [[Lanes::splat(0.0); 3]; 3];
-        for (l, f) in fs.iter().enumerate() {
-            let c = corners(w, f);
-            for k in 0..3 {
-                for d in 0..3 {
-                    wl[k][d].0[l] = c[k][d];
-                }
-            }
-        }
+        let (fs, m) = block_faces(faces, b);
+        let r = reference.lanes_of(b);
+        let wl = corner_lanes(w, &fs);
         let df = deformation_gradient(&wl, &r);
         let phi = tangent_face(&fz.f, fz.ci, fz.j, &df, &r);
         for (l, f) in fs.iter().enumerate().take(m) {
