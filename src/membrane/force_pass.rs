@@ -314,13 +314,10 @@ fn capsule_pass<L: ElasticLaw + ?Sized, const VISC: bool, const VOL: bool>(
     let visc = model.viscosity;
     let (decay, gain) = (visc.decay(dt), visc.gain(dt));
     let (o, volume, vcoef, mut acc) = pass_start(model, reference, faces, x, elastic, viscous);
-    let n = faces.len();
     let o_l = o.map(Lanes::splat);
     let mut out = FaceOut::<Lanes>::zero();
     for (j, st) in states.iter_mut().enumerate() {
         let (fs, m) = block_faces(faces, j);
-        let base = j * LANES;
-        let a0: [f64; LANES] = std::array::from_fn(|l| reference.faces[(base + l).min(n - 1)].a0);
         let r = reference.lanes_of(j);
         let xl = corner_lanes(x, &fs);
         face_kernel::<Lanes, VISC, VOL>(
@@ -337,8 +334,8 @@ fn capsule_pass<L: ElasticLaw + ?Sized, const VISC: bool, const VOL: bool>(
         );
         st.s_m = out.s_m;
         st.c_prev = out.c;
-        for l in 0..m {
-            acc.add::<Lanes, VISC>(&fs[l], a0[l], &out, l);
+        for (l, f) in fs.iter().enumerate().take(m) {
+            acc.add::<Lanes, VISC>(f, r.a0.0[l], &out, l);
         }
     }
     pass_finish::<VOL>(model, reference, faces, x, acc, volume)
