@@ -209,6 +209,12 @@ pub struct Capsule {
     /// bending resistance; [`crate::membrane::bending`]).
     #[serde(default)]
     pub bending: f64,
+    /// The node-scale bending viscosity c: every mesh edge resists the rate of its dihedral
+    /// angle with a dashpot of bending viscosity c μ_m ℓ² (ℓ the edge's length), which
+    /// vanishes like ℓ² under refinement ([`crate::membrane::hinge_viscosity`]). 0, the default:
+    /// none. Acts only with membrane viscosity (Bq > 0).
+    #[serde(default)]
+    pub hinge_viscosity: f64,
     /// Capsule centres; default one capsule at the box centre.
     #[serde(default)]
     pub centres: Vec<[f64; 3]>,
@@ -779,6 +785,15 @@ fn validate(l: &Loaded) -> Result<(), ConfigError> {
                 format!(
                     "κ/(k_S R²) must be ≥ 0 (0: no bending resistance, as in the paper), got {}",
                     cap.bending
+                ),
+            );
+        }
+        if !non_negative(cap.hinge_viscosity) {
+            return err(
+                "capsule.hinge_viscosity",
+                format!(
+                    "the bending viscosity in units of μ_m ℓ² must be ≥ 0 (0: none), got {}",
+                    cap.hinge_viscosity
                 ),
             );
         }

@@ -8,10 +8,11 @@ use std::process::{Command, Output};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-/// 24³ box, R = 4 (mesh 6: 720 faces), Bq = 1 (so the Maxwell states matter), 2.5 t* =
-/// 2400 steps, rows every 0.1 t*, snapshots every t*, checkpoints every 0.25 t* (240 steps).
+/// 24³ box, R = 4 (mesh 6: 720 faces), Bq = 1 with the bending viscosity on (so the Maxwell
+/// and hinge states matter), 2.5 t* = 2400 steps, rows every 0.1 t*, snapshots every t*,
+/// checkpoints every 0.25 t* (240 steps).
 const CONFIG: &str = "[domain]\nsize = [24, 24, 24]\ntau = 1.0\n\n[flow]\nreynolds = 0.02\n\n\
-[capsule]\nradius = 4.0\nmesh = 6\ncapillary = 0.2\nboussinesq = 1.0\n\n\
+[capsule]\nradius = 4.0\nmesh = 6\ncapillary = 0.2\nboussinesq = 1.0\nhinge_viscosity = 0.25\n\n\
 [run]\nduration = 2.5\noutput_every = 0.1\nvtk_every = 1.0\ncheckpoint_every = 0.25\n";
 const STEPS: u64 = 2400;
 const CK_EVERY: u64 = 240;

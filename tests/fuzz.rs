@@ -343,6 +343,7 @@ fn checkpoint() -> Checkpoint {
         positions: vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.5]],
         maxwell: vec![0.25; 12],
         slip: vec![[1e-4, 0.0, -2e-4], [0.0; 3]],
+        hinges: vec![0.5, -0.125],
     }
 }
 

@@ -269,6 +269,7 @@ radius = 4.0
 mesh = 6
 capillary = 0.2
 boussinesq = 1.0
+hinge_viscosity = 0.25
 [suspension]
 count = 4
 packing = "random"

@@ -3,7 +3,7 @@
 //! **Format** (all integers little-endian):
 //!
 //! ```text
-//! header (24 bytes):  magic b"CAPSCKPT" | u32 version (= 2) | u32 CRC-32 of the payload
+//! header (24 bytes):  magic b"CAPSCKPT" | u32 version (= 3) | u32 CRC-32 of the payload
 //!                     | u64 payload length
 //! payload, in order:  u64 step | f64 initial fluid mass (the drift reference)
 //!                     | str resolved [input] table (TOML) | str base folder of relative paths
@@ -11,13 +11,17 @@
 //!                     | bytes populations (shifted f*, storage precision, direction-major)
 //!                     | f64s node positions (x, y, z per node) | f64s Maxwell states (6 per face)
 //!                     | f64s slip of the last semi-implicit move (x, y, z per node, or none)
+//!                     | f64s hinge states of the bending viscosity (moment, last angle per
+//!                       hinge, or none)
 //! str, bytes:         u64 length, then the bytes (str: UTF-8)
 //! f64s:               u64 count, then the values
 //! ```
 //!
 //! Version 1 (before 2026-12-21) had no slip section; it is still read, with an empty slip, and
 //! such a run continues with the explicit start of its next solve instead of the warm one
-//! (the same move to the solver's tolerance, not bit for bit).
+//! (the same move to the solver's tolerance, not bit for bit). Versions 1 and 2 have no hinge
+//! section; they read with none, and the run starts the hinge states at rest, which changes
+//! nothing unless `capsule.hinge_viscosity` is on.
 //!
 //! The force field is not stored: the run clears and rebuilds it before every step, and a
 //! checkpoint is taken only after a complete step. Files are written to a temporary name,
@@ -32,7 +36,7 @@ use std::path::{Path, PathBuf};
 /// The first bytes of every checkpoint.
 pub const MAGIC: &[u8; 8] = b"CAPSCKPT";
 /// The format version this build writes (it reads this one and version 1).
-pub const VERSION: u32 = 2;
+pub const VERSION: u32 = 3;
 const HEADER: usize = 24;
 /// Checkpoints kept in `DIR/checkpoints/` (older ones are removed).
 pub const KEEP: usize = 3;
@@ -78,6 +82,8 @@ pub struct Checkpoint {
     /// [`crate::membrane::Capsules::slip`]: the warm start of the next semi-implicit move
     /// (empty where there is none).
     pub slip: Vec<[f64; 3]>,
+    /// [`crate::membrane::Capsules::export_hinge_state`] (empty where there is none).
+    pub hinges: Vec<f64>,
 }
 
 fn put_u64(out: &mut impl Write, v: u64) -> std::io::Result<()> {
@@ -202,6 +208,7 @@ impl Checkpoint {
         put_f64s(&mut p, self.positions.as_flattened())?;
         put_f64s(&mut p, &self.maxwell)?;
         put_f64s(&mut p, self.slip.as_flattened())?;
+        put_f64s(&mut p, &self.hinges)?;
         p.flush()?;
         Ok((p.crc.finalize(), p.len, p.inner))
     }
@@ -272,6 +279,18 @@ impl Checkpoint {
         } else {
             Vec::new()
         };
+        let hinges = if version >= 3 {
+            let h = r.f64s("hinge states")?;
+            if h.len() % 2 != 0 {
+                return Err(CheckpointError::Malformed(format!(
+                    "{} hinge-state values is not a multiple of 2",
+                    h.len()
+                )));
+            }
+            h
+        } else {
+            Vec::new()
+        };
         if r.at != payload.len() {
             return Err(CheckpointError::Malformed(format!(
                 "{} bytes after the last section",
@@ -289,6 +308,7 @@ impl Checkpoint {
             positions,
             maxwell,
             slip,
+            hinges,
         })
     }
 
@@ -383,7 +403,27 @@ mod tests {
             positions: vec![[1.0, 2.0, 3.5], [-0.25, f64::MIN_POSITIVE, 7.0]],
             maxwell: vec![0.1, 0.2, 0.3, 1.0, 0.0, 1.0],
             slip: vec![[1e-3, -2e-4, 0.0], [0.0, 5e-5, -1e-6]],
+            hinges: vec![0.5, 0.25, -1e-3, 0.125],
         }
+    }
+
+    /// A version-2 file (no hinge section) still reads, with no hinge states.
+    #[test]
+    fn reads_version_2_without_the_hinge_states() {
+        let c = Checkpoint {
+            hinges: Vec::new(),
+            ..sample()
+        };
+        let b = c.to_bytes();
+        // version 3 with no hinge states ends with its zero count: drop it, re-seal as 2
+        let payload = &b[HEADER..b.len() - 8];
+        let mut v2 = header(crc32fast::hash(payload), payload.len() as u64).to_vec();
+        v2[8..12].copy_from_slice(&2u32.to_le_bytes());
+        v2.extend_from_slice(payload);
+        assert_eq!(Checkpoint::from_bytes(&v2).unwrap(), c);
+        let mut wrong = v2.clone();
+        wrong[8..12].copy_from_slice(&3u32.to_le_bytes());
+        assert!(Checkpoint::from_bytes(&wrong).is_err());
     }
 
     /// A version-1 file (no slip section) still reads, with an empty slip.
@@ -391,11 +431,13 @@ mod tests {
     fn reads_version_1_without_the_slip() {
         let c = Checkpoint {
             slip: Vec::new(),
+            hinges: Vec::new(),
             ..sample()
         };
         let b = c.to_bytes();
-        // version 2 with an empty slip ends with its zero count: drop it, re-seal as version 1
-        let payload = &b[HEADER..b.len() - 8];
+        // version 3 with an empty slip and no hinges ends with two zero counts: drop them,
+        // re-seal as version 1
+        let payload = &b[HEADER..b.len() - 16];
         let mut v1 = header(crc32fast::hash(payload), payload.len() as u64).to_vec();
         v1[8..12].copy_from_slice(&1u32.to_le_bytes());
         v1.extend_from_slice(payload);
@@ -437,11 +479,11 @@ mod tests {
             Checkpoint::from_bytes(b"<?xml version=\"1.0\"?> not a checkpoint at all"),
             Err(CheckpointError::Magic)
         ));
-        let mut v2 = b.clone();
-        v2[8] = 3;
+        let mut v4 = b.clone();
+        v4[8] = 4;
         assert!(matches!(
-            Checkpoint::from_bytes(&v2),
-            Err(CheckpointError::Version(3))
+            Checkpoint::from_bytes(&v4),
+            Err(CheckpointError::Version(4))
         ));
         // A foreign payload with a valid header and checksum: lengths that run past the end.
         let mut f = b[..24].to_vec();

@@ -34,6 +34,7 @@
 //! assert!(shape.deformation < 1e-12);
 //! ```
 
+use super::hinge_viscosity::HingeState;
 use super::law::{cauchy_green, deformation_gradient};
 use super::maxwell_viscosity::{
     export_states, from_lanes, import_states, to_lanes, MaxwellLanes, MaxwellState,
@@ -56,6 +57,8 @@ pub struct Template {
     pub mesh: Mesh,
     /// Reference geometry of `mesh`.
     pub reference: Reference,
+    /// Dashpot weights of the hinges per unit c ([`super::hinge_viscosity::unit_weights`]).
+    pub hinge_unit_weights: Vec<f64>,
 }
 
 impl Template {
@@ -63,7 +66,13 @@ impl Template {
     pub fn new(mesh: Mesh) -> Result<Self, MeshError> {
         mesh.validate()?;
         let reference = Reference::new(&mesh.vertices, &mesh.faces);
-        Ok(Template { mesh, reference })
+        let hinge_unit_weights =
+            super::hinge_viscosity::unit_weights(&mesh.vertices, &reference.hinges);
+        Ok(Template {
+            mesh,
+            reference,
+            hinge_unit_weights,
+        })
     }
 }
 /// Keeps the entries i of `v` with `keep[i]`, in order.
@@ -95,6 +104,8 @@ pub struct CapsulePart {
     pub viscous: Vec<[f64; 3]>,
     pub slip: Vec<[f64; 3]>,
     pub states: Vec<MaxwellState>,
+    /// Hinge states of the bending viscosity, one per hinge of the template.
+    pub hinges: Vec<HingeState>,
     pub stats: CapsuleStats,
 }
 
@@ -117,6 +128,10 @@ pub struct Capsules {
     /// `block_offsets[c]..block_offsets[c + 1]`.
     states: Vec<MaxwellLanes>,
     block_offsets: Vec<usize>,
+    /// Hinge states of the bending viscosity ([`super::hinge_viscosity`]), capsule c owning
+    /// `hinge_offsets[c]..hinge_offsets[c + 1]`.
+    hinge_states: Vec<HingeState>,
+    hinge_offsets: Vec<usize>,
     stats: Vec<CapsuleStats>,
 }
 
@@ -137,6 +152,8 @@ impl Capsules {
             slip: Vec::new(),
             states: Vec::new(),
             block_offsets: vec![0],
+            hinge_states: Vec::new(),
+            hinge_offsets: vec![0],
             stats: Vec::new(),
         })
     }
@@ -204,6 +221,9 @@ impl Capsules {
             .collect();
         self.states.extend(to_lanes(&fresh));
         self.block_offsets.push(self.states.len());
+        self.hinge_states
+            .extend(super::hinge_viscosity::at_rest(&tpl.reference.hinges, &x));
+        self.hinge_offsets.push(self.hinge_states.len());
         self.positions.extend_from_slice(&x);
         self.elastic.resize(self.positions.len(), [0.0; 3]);
         self.viscous.resize(self.positions.len(), [0.0; 3]);
@@ -308,6 +328,7 @@ impl Capsules {
     /// one step `dt` (call exactly once per time step). Parallel over capsules; the result does
     /// not depend on the number of threads.
     pub fn compute_forces(&mut self, dt: f64) {
+        let hinge = self.hinge_active();
         let model = &self.model;
         let templates = &self.templates;
         let xs: Vec<&[[f64; 3]]> = self
@@ -318,17 +339,32 @@ impl Capsules {
         let es = split_by(&mut self.elastic, &self.node_offsets);
         let vs = split_by(&mut self.viscous, &self.node_offsets);
         let ss = split_by(&mut self.states, &self.block_offsets);
+        let hs = split_by(&mut self.hinge_states, &self.hinge_offsets);
         let tpl_of = &self.template_of;
+        let (gain, decay) = (model.viscosity.gain(dt), model.viscosity.decay(dt));
         self.stats
             .par_iter_mut()
             .zip(xs)
             .zip(es)
             .zip(vs)
             .zip(ss)
+            .zip(hs)
             .enumerate()
-            .for_each(|(c, ((((stat, x), e), v), s))| {
+            .for_each(|(c, (((((stat, x), e), v), s), h))| {
                 let tpl = &templates[tpl_of[c]];
                 *stat = capsule_forces(model, &tpl.reference, &tpl.mesh.faces, x, s, dt, e, v);
+                if hinge {
+                    super::hinge_viscosity::step_forces(
+                        gain,
+                        decay,
+                        &tpl.reference.hinges,
+                        &tpl.hinge_unit_weights,
+                        model.hinge_c,
+                        x,
+                        h,
+                        v,
+                    );
+                }
             });
     }
 
@@ -354,6 +390,8 @@ impl Capsules {
             return 0;
         }
         let (gain, relax) = (visc.gain(dt), 1.0 - visc.decay(dt));
+        let hinge_c = self.model.hinge_c;
+        let hinge = hinge_c > 0.0;
         let offs = &self.node_offsets;
         let ds = split_by(dx, offs);
         let slips = split_by(&mut self.slip, offs);
@@ -375,6 +413,7 @@ impl Capsules {
                     let it = super::self_mobility::solve_move(
                         &tpl.reference,
                         &tpl.mesh.faces,
+                        hinge.then_some((&tpl.hinge_unit_weights[..], hinge_c)),
                         x,
                         gain,
                         relax,
@@ -496,6 +535,52 @@ impl Capsules {
         self.states = blocks;
         Ok(())
     }
+    /// Hinge states flattened for a checkpoint (moment and last angle per hinge, all capsules
+    /// in order).
+    /// Empty where the bending viscosity is off: its states are not kept current then, and a
+    /// run resumed with it on starts them at rest.
+    pub fn export_hinge_state(&self) -> Vec<f64> {
+        if self.hinge_active() {
+            self.hinge_states.as_flattened().to_vec()
+        } else {
+            Vec::new()
+        }
+    }
+    /// Whether the bending viscosity acts (c > 0 and membrane viscosity on).
+    fn hinge_active(&self) -> bool {
+        self.model.hinge_c > 0.0 && self.model.viscosity.is_active()
+    }
+    /// Restores hinge states written by [`Capsules::export_hinge_state`]; empty data (a
+    /// checkpoint from before the bending viscosity) starts them at rest at the current
+    /// positions.
+    pub fn import_hinge_state(&mut self, data: &[f64]) -> Result<(), MembraneError> {
+        if data.is_empty() {
+            self.reset_hinge_history();
+            return Ok(());
+        }
+        if data.len() != 2 * self.hinge_states.len() || data.iter().any(|v| !v.is_finite()) {
+            return Err(MembraneError::HingeState {
+                got: data.len(),
+                expected: 2 * self.hinge_states.len(),
+            });
+        }
+        for (s, d) in self.hinge_states.iter_mut().zip(data.chunks_exact(2)) {
+            *s = [d[0], d[1]];
+        }
+        Ok(())
+    }
+    /// No hinge moments, and the last angles the current ones.
+    fn reset_hinge_history(&mut self) {
+        for c in 0..self.len() {
+            let tpl = &self.templates[self.template_of[c]];
+            let fresh = super::hinge_viscosity::at_rest(
+                &tpl.reference.hinges,
+                &self.positions[self.node_range(c)],
+            );
+            self.hinge_states[self.hinge_offsets[c]..self.hinge_offsets[c + 1]]
+                .copy_from_slice(&fresh);
+        }
+    }
     /// Capsule `c` as a part.
     pub fn part(&self, c: usize) -> CapsulePart {
         let r = self.node_range(c);
@@ -506,6 +591,7 @@ impl Capsules {
             viscous: self.viscous[r.clone()].to_vec(),
             slip: self.slip[r].to_vec(),
             states: self.maxwell_states(c),
+            hinges: self.hinge_states[self.hinge_offsets[c]..self.hinge_offsets[c + 1]].to_vec(),
             stats: self.stats[c],
         }
     }
@@ -548,8 +634,16 @@ impl Capsules {
                 expected: faces,
             });
         }
+        if p.hinges.len() != tpl.reference.hinges.len() {
+            return Err(MembraneError::NodeCount {
+                got: p.hinges.len(),
+                expected: tpl.reference.hinges.len(),
+            });
+        }
         self.states.extend(to_lanes(&p.states));
         self.block_offsets.push(self.states.len());
+        self.hinge_states.extend_from_slice(&p.hinges);
+        self.hinge_offsets.push(self.hinge_states.len());
         self.positions.extend_from_slice(&p.positions);
         self.elastic.extend_from_slice(&p.elastic);
         self.viscous.extend_from_slice(&p.viscous);
@@ -569,6 +663,11 @@ impl Capsules {
         let node_keep: Vec<bool> = (0..self.len())
             .flat_map(|c| std::iter::repeat_n(keep[c], self.node_range(c).len()))
             .collect();
+        let hinge_keep: Vec<bool> = (0..self.len())
+            .flat_map(|c| {
+                std::iter::repeat_n(keep[c], self.hinge_offsets[c + 1] - self.hinge_offsets[c])
+            })
+            .collect();
         let block_keep: Vec<bool> = (0..self.len())
             .flat_map(|c| {
                 std::iter::repeat_n(keep[c], self.block_offsets[c + 1] - self.block_offsets[c])
@@ -579,13 +678,15 @@ impl Capsules {
         retain_by(&mut self.viscous, &node_keep);
         retain_by(&mut self.slip, &node_keep);
         retain_by(&mut self.states, &block_keep);
-        let counts: Vec<[usize; 3]> = (0..self.len())
+        retain_by(&mut self.hinge_states, &hinge_keep);
+        let counts: Vec<[usize; 4]> = (0..self.len())
             .filter(|&c| keep[c])
             .map(|c| {
                 [
                     self.node_range(c).len(),
                     self.face_range(c).len(),
                     self.block_offsets[c + 1] - self.block_offsets[c],
+                    self.hinge_offsets[c + 1] - self.hinge_offsets[c],
                 ]
             })
             .collect();
@@ -594,7 +695,10 @@ impl Capsules {
         self.node_offsets.truncate(1);
         self.face_offsets.truncate(1);
         self.block_offsets.truncate(1);
-        for [n, f, b] in counts {
+        self.hinge_offsets.truncate(1);
+        for [n, f, b, h] in counts {
+            self.hinge_offsets
+                .push(self.hinge_offsets.last().unwrap() + h);
             self.node_offsets
                 .push(self.node_offsets.last().unwrap() + n);
             self.face_offsets
@@ -604,10 +708,11 @@ impl Capsules {
         }
     }
 
-    /// Forgets the viscous history: S_M = 0 and C_prev = the current C for every face, and no
-    /// slip.
+    /// Forgets the viscous history: S_M = 0 and C_prev = the current C for every face, no
+    /// hinge moments, and no slip.
     pub fn reset_viscous_history(&mut self) {
         self.slip.iter_mut().for_each(|s| *s = [0.0; 3]);
+        self.reset_hinge_history();
         let mut blocks = Vec::with_capacity(self.states.len());
         for c in 0..self.len() {
             let tpl = &self.templates[self.template_of[c]];

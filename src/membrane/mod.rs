@@ -21,6 +21,7 @@ pub mod bending;
 pub mod capsules;
 pub mod face_mode;
 pub mod force_pass;
+pub mod hinge_viscosity;
 pub mod law;
 pub mod maxwell_viscosity;
 pub mod mesh;

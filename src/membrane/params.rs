@@ -56,6 +56,11 @@ pub struct MembraneParams {
     /// through the dihedral-angle model of [`super::bending`].
     #[serde(default)]
     pub kappa: f64,
+    /// The node-scale bending viscosity c ([`super::hinge_viscosity`]): each hinge resists the
+    /// rate of its dihedral angle with the dashpot 2√3 c μ_m ℓ_e² (0: none). Acts only with
+    /// membrane viscosity.
+    #[serde(default)]
+    pub hinge_viscosity: f64,
     /// Arithmetic of the face kernel (f64, the default, or f32).
     #[serde(default)]
     pub force_precision: ForcePrecision,
@@ -73,6 +78,7 @@ impl MembraneParams {
             k_v: 0.0,
             k_area: 0.0,
             kappa: 0.0,
+            hinge_viscosity: 0.0,
             force_precision: ForcePrecision::F64,
         }
     }
@@ -95,6 +101,7 @@ impl MembraneParams {
             ("k_v", self.k_v),
             ("k_area", self.k_area),
             ("kappa", self.kappa),
+            ("hinge_viscosity", self.hinge_viscosity),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(bad(name, v));
@@ -137,6 +144,14 @@ pub enum MembraneError {
     /// Bad checkpoint data.
     #[error(transparent)]
     State(#[from] StateError),
+    /// Bad hinge states of the bending viscosity in a checkpoint.
+    #[error("hinge state has {got} values, expected {expected} (2 finite values per hinge)")]
+    HingeState {
+        /// Values given.
+        got: usize,
+        /// Values expected.
+        expected: usize,
+    },
 }
 
 /// The per-capsule physics: law, viscosity and penalties, built from [`MembraneParams`].
@@ -152,6 +167,8 @@ pub struct Model {
     pub k_area: f64,
     /// Dihedral modulus k_b = 2√3 κ ([`super::bending`]); 0: no bending.
     pub k_b: f64,
+    /// Node-scale bending viscosity c ([`super::hinge_viscosity`]); 0: none.
+    pub hinge_c: f64,
     /// Arithmetic of the face kernel.
     pub precision: ForcePrecision,
 }
@@ -175,6 +192,7 @@ impl Model {
             k_v: p.k_v,
             k_area: p.k_area,
             k_b: dihedral_modulus(p.kappa),
+            hinge_c: if p.mu_m > 0.0 { p.hinge_viscosity } else { 0.0 },
             precision: p.force_precision,
         }
     }

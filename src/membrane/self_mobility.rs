@@ -292,6 +292,7 @@ fn dot(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
 pub struct Scratch {
     frozen: Vec<FrozenFace>,
     frozen_lanes: Vec<FrozenLanes>,
+    hinges: Vec<super::hinge_viscosity::FrozenHinge>,
     r: Vec<[f64; 3]>,
     z: Vec<[f64; 3]>,
     p: Vec<[f64; 3]>,
@@ -313,6 +314,7 @@ pub struct Scratch {
 pub fn solve_move(
     reference: &Reference,
     faces: &[[u32; 3]],
+    hinge: Option<(&[f64], f64)>,
     x: &[[f64; 3]],
     gain: f64,
     relax: f64,
@@ -327,6 +329,11 @@ pub fn solve_move(
     let n = x.len();
     freeze(reference, faces, x, &mut s.frozen);
     freeze_lanes(&s.frozen, &mut s.frozen_lanes);
+    let hinges = &reference.hinges;
+    if let Some((w, c)) = hinge {
+        super::hinge_viscosity::freeze(hinges, w, c, x, &mut s.hinges);
+    }
+    let with_hinges = hinge.is_some();
     for v in [&mut s.r, &mut s.z, &mut s.p, &mut s.q] {
         v.clear();
         v.resize(n, [0.0; 3]);
@@ -335,6 +342,9 @@ pub fn solve_move(
     s.pinv.clear();
     s.pinv.resize(n, [[0.0; 3]; 3]);
     diagonal_blocks(reference, faces, &s.frozen, &mut s.pinv);
+    if with_hinges {
+        super::hinge_viscosity::diagonal_add(hinges, &s.hinges, &mut s.pinv);
+    }
     for (b, m) in s.pinv.iter_mut().zip(mobility) {
         let mut p: [[f64; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| gain * b[i][j]));
         for (a, row) in p.iter_mut().enumerate() {
@@ -345,6 +355,9 @@ pub fn solve_move(
     // b = M⁻¹ u − (1 − a) φ_v ; x0 = dx as given (u plus a guess of the slip δ = x0 − u)
     //   ⇒  r0 = b − A x0 = −(1 − a) φ_v − M⁻¹ δ − G K x0
     tangent_apply_lanes(reference, faces, &s.frozen_lanes, dx, &mut s.q);
+    if with_hinges {
+        super::hinge_viscosity::tangent_add(hinges, &s.hinges, dx, &mut s.q);
+    }
     let mut bnorm = 0.0;
     for i in 0..n {
         let b: [f64; 3] = std::array::from_fn(|a| u[i][a] / mobility[i] - relax * phi_v[i][a]);
@@ -362,6 +375,9 @@ pub fn solve_move(
     let mut it = 0;
     while rz > target && it < max_iterations {
         tangent_apply_lanes(reference, faces, &s.frozen_lanes, &s.p, &mut s.q);
+        if with_hinges {
+            super::hinge_viscosity::tangent_add(hinges, &s.hinges, &s.p, &mut s.q);
+        }
         for i in 0..n {
             for a in 0..3 {
                 s.q[i][a] = s.p[i][a] / mobility[i] + gain * s.q[i][a];
@@ -667,6 +683,58 @@ mod tests {
         }
     }
 
+    /// With the bending viscosity the solve satisfies (M⁻¹ + G (K + K_h)) Δx = M⁻¹ u − (1 − a) φ
+    /// to its tolerance (K_h the hinges' tangent, [`super::super::hinge_viscosity`]).
+    #[test]
+    fn self_mobility_solve_with_hinges_satisfies_the_implicit_move() {
+        use crate::membrane::hinge_viscosity as hv;
+        let (mesh, reference, x) = deformed(11);
+        let n = x.len();
+        let mobility: Vec<f64> = (0..n)
+            .map(|i| 0.2 + 0.6 * ((i * 5) % 13) as f64 / 12.0)
+            .collect();
+        let (u, phi) = (random_field(n, 12), random_field(n, 13));
+        let (gain, relax, c) = (0.3, 0.02, 0.7);
+        let w = hv::unit_weights(&mesh.vertices, &reference.hinges);
+        let mut dx = u.clone();
+        let mut s = Scratch::default();
+        let st = solve_move(
+            &reference,
+            &mesh.faces,
+            Some((&w, c)),
+            &x,
+            gain,
+            relax,
+            &mobility,
+            &u,
+            &phi,
+            &mut dx,
+            MAX_ITERATIONS,
+            1e-10,
+            &mut s,
+        );
+        assert!(st.iterations > 0 && st.iterations < 100, "{st:?}");
+        let mut fz = Vec::new();
+        freeze(&reference, &mesh.faces, &x, &mut fz);
+        let mut kdx = vec![[0.0; 3]; n];
+        tangent_apply(&reference, &mesh.faces, &fz, &dx, &mut kdx);
+        let mut fh = Vec::new();
+        hv::freeze(&reference.hinges, &w, c, &x, &mut fh);
+        let mut khdx = vec![[0.0; 3]; n];
+        hv::tangent_add(&reference.hinges, &fh, &dx, &mut khdx);
+        let hinge_part: f64 = khdx.iter().flatten().map(|v| v.abs()).sum();
+        assert!(hinge_part > 0.0);
+        let mut worst = 0.0f64;
+        for i in 0..n {
+            for a in 0..3 {
+                let lhs = dx[i][a] + mobility[i] * gain * (kdx[i][a] + khdx[i][a]);
+                let rhs = u[i][a] - mobility[i] * relax * phi[i][a];
+                worst = worst.max((lhs - rhs).abs());
+            }
+        }
+        assert!(worst < 1e-8, "residual {worst}");
+    }
+
     /// The solve satisfies (★) to its tolerance, leaves a rigid motion without viscous force
     /// unchanged, and with zero gain and force returns the explicit move.
     #[test]
@@ -683,6 +751,7 @@ mod tests {
         let st = solve_move(
             &reference,
             &mesh.faces,
+            None,
             &x,
             gain,
             relax,
@@ -714,6 +783,7 @@ mod tests {
         solve_move(
             &reference,
             &mesh.faces,
+            None,
             &x,
             gain,
             relax,
@@ -735,6 +805,7 @@ mod tests {
         solve_move(
             &reference,
             &mesh.faces,
+            None,
             &x,
             0.0,
             0.0,
@@ -767,6 +838,7 @@ mod tests {
             let st = solve_move(
                 &reference,
                 &mesh.faces,
+                None,
                 &x,
                 0.3,
                 0.02,

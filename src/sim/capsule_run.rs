@@ -75,6 +75,7 @@ pub fn membrane_params(l: &Loaded, d: &Derived) -> Result<MembraneParams> {
         k_v: cd.k_v,
         k_area: 0.0,
         kappa: cd.kappa,
+        hinge_viscosity: cap.hinge_viscosity,
         force_precision: cap.force_precision,
     })
 }
@@ -386,6 +387,9 @@ pub(crate) fn start_capsules(
             sys.capsules
                 .set_slip(&ck.slip)
                 .context("checkpoint: slip of the semi-implicit move")?;
+            sys.capsules
+                .import_hinge_state(&ck.hinges)
+                .context("checkpoint: hinge states of the bending viscosity")?;
             (
                 FluidOutput::resume(dir, ck.mass0, ck.step)?,
                 CsvWriter::resume_on_root(&dir.join("capsules.csv"), &CAPSULE_COLUMNS, ck.step)
@@ -552,6 +556,7 @@ impl driver::Stepper for CapsuleRun {
         ck.positions = self.sys.capsules.positions().to_vec();
         ck.maxwell = self.sys.capsules.export_viscous_state();
         ck.slip = self.sys.capsules.slip().to_vec();
+        ck.hinges = self.sys.capsules.export_hinge_state();
         ck
     }
     fn cells(&self) -> usize {

@@ -242,6 +242,7 @@ pub fn fluid_checkpoint(
         positions: Vec::new(),
         maxwell: Vec::new(),
         slip: Vec::new(),
+        hinges: Vec::new(),
     }
 }
 

@@ -165,6 +165,7 @@ impl Record {
             p.template as f64,
             p.positions.len() as f64,
             p.states.len() as f64,
+            p.hinges.len() as f64,
         ]);
         for v in [&p.positions, &p.elastic, &p.viscous, &p.slip] {
             push3(out, v);
@@ -173,6 +174,7 @@ impl Record {
             out.extend_from_slice(&s.s_m.to_array());
             out.extend_from_slice(&s.c_prev.to_array());
         }
+        out.extend_from_slice(p.hinges.as_flattened());
         let st = &p.stats;
         out.extend_from_slice(&[
             st.volume,
@@ -193,9 +195,15 @@ impl Record {
         let mut out = Vec::new();
         let mut at = 0;
         while at < data.len() {
-            let h = &data[at..at + 4];
-            let (id, template, n, f) = (h[0] as usize, h[1] as usize, h[2] as usize, h[3] as usize);
-            at += 4;
+            let h = &data[at..at + 5];
+            let (id, template, n, f, nh) = (
+                h[0] as usize,
+                h[1] as usize,
+                h[2] as usize,
+                h[3] as usize,
+                h[4] as usize,
+            );
+            at += 5;
             let positions = take3(data, &mut at, n);
             let elastic = take3(data, &mut at, n);
             let viscous = take3(data, &mut at, n);
@@ -208,6 +216,11 @@ impl Record {
                 })
                 .collect();
             at += 6 * f;
+            let hinges = data[at..at + 2 * nh]
+                .chunks_exact(2)
+                .map(|c| [c[0], c[1]])
+                .collect();
+            at += 2 * nh;
             let s = &data[at..at + 6];
             let stats = CapsuleStats {
                 volume: s[0],
@@ -232,6 +245,7 @@ impl Record {
                     viscous,
                     slip,
                     states,
+                    hinges,
                     stats,
                 },
                 node_force,
