@@ -121,9 +121,10 @@ fn hinge_energy(k_b: f64, h: &Hinge, theta: f64) -> f64 {
     k_b * (1.0 - (theta - h.theta0).cos())
 }
 
-/// Energy and forces (added to `out`) of one hinge, k_b [1 − cos(θ − θ⁰)].
+/// The dihedral angle of the hinge with corners p = [a, b, c, d] and its gradient with respect
+/// to the four corners (the formulas of the module docs).
 #[inline]
-fn hinge_forces(k_b: f64, h: &Hinge, p: &[[f64; 3]; 4], out: &mut [[f64; 3]; 4]) -> f64 {
+pub fn dihedral_and_gradient(p: &[[f64; 3]; 4]) -> (f64, [[f64; 3]; 4]) {
     let HingeGeometry { e, na, nb, theta } = geometry(p);
     let [a, _, c, d] = *p;
     let e2 = dot(e, e);
@@ -133,14 +134,20 @@ fn hinge_forces(k_b: f64, h: &Hinge, p: &[[f64; 3]; 4], out: &mut [[f64; 3]; 4])
     let gd = scale3(nb, -le / dot(nb, nb));
     let tc = dot(sub3(c, a), e) / e2;
     let td = dot(sub3(d, a), e) / e2;
+    let ga: [f64; 3] = std::array::from_fn(|i| -(1.0 - tc) * gc[i] - (1.0 - td) * gd[i]);
+    let gb: [f64; 3] = std::array::from_fn(|i| -tc * gc[i] - td * gd[i]);
+    (theta, [ga, gb, gc, gd])
+}
+
+/// Energy and forces (added to `out`) of one hinge, k_b [1 − cos(θ − θ⁰)].
+#[inline]
+fn hinge_forces(k_b: f64, h: &Hinge, p: &[[f64; 3]; 4], out: &mut [[f64; 3]; 4]) -> f64 {
+    let (theta, g) = dihedral_and_gradient(p);
     let k = -k_b * (theta - h.theta0).sin();
-    for i in 0..3 {
-        let ga = -(1.0 - tc) * gc[i] - (1.0 - td) * gd[i];
-        let gb = -tc * gc[i] - td * gd[i];
-        out[0][i] += k * ga;
-        out[1][i] += k * gb;
-        out[2][i] += k * gc[i];
-        out[3][i] += k * gd[i];
+    for (o, gk) in out.iter_mut().zip(&g) {
+        for i in 0..3 {
+            o[i] += k * gk[i];
+        }
     }
     hinge_energy(k_b, h, theta)
 }

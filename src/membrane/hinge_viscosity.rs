@@ -37,8 +37,8 @@
 //! part with the in-plane one: its tangent at unit modulus is Σ_e w_e ∇θ_e ∇θ_eᵀ (symmetric,
 //! positive semi-definite, the rigid motions in its null space), added to K.
 
-use super::bending::{dihedral, Hinge};
-use super::tensor::{cross, dot, scale3, sub3};
+use super::bending::{dihedral, dihedral_and_gradient as angle_and_gradient, Hinge};
+use super::tensor::{dot, sub3};
 
 /// The dashpot weight of every hinge per unit c: w_e / c = 2√3 ℓ_e² (module docs), from the
 /// reference positions `x0`.
@@ -51,26 +51,6 @@ pub fn unit_weights(x0: &[[f64; 3]], hinges: &[Hinge]) -> Vec<f64> {
             k * dot(e, e)
         })
         .collect()
-}
-
-/// The dihedral angle of the hinge with corners p = [a, b, c, d] and its gradient with respect
-/// to the four corners (Bridson, Marino & Fedkiw 2003; the formulas of [`super::bending`]).
-#[inline]
-pub fn angle_and_gradient(p: &[[f64; 3]; 4]) -> (f64, [[f64; 3]; 4]) {
-    let [a, b, c, d] = *p;
-    let e = sub3(b, a);
-    let na = cross(e, sub3(c, a));
-    let nb = cross(sub3(d, a), e);
-    let e2 = dot(e, e);
-    let le = e2.sqrt();
-    let theta = (dot(cross(na, nb), e) / le).atan2(dot(na, nb));
-    let gc = scale3(na, -le / dot(na, na));
-    let gd = scale3(nb, -le / dot(nb, nb));
-    let tc = dot(sub3(c, a), e) / e2;
-    let td = dot(sub3(d, a), e) / e2;
-    let ga: [f64; 3] = std::array::from_fn(|i| -(1.0 - tc) * gc[i] - (1.0 - td) * gd[i]);
-    let gb: [f64; 3] = std::array::from_fn(|i| -tc * gc[i] - td * gd[i]);
-    (theta, [ga, gb, gc, gd])
 }
 
 #[inline]
@@ -174,6 +154,7 @@ pub fn diagonal_add(hinges: &[Hinge], frozen: &[FrozenHinge], blocks: &mut [[[f6
 mod tests {
     use super::*;
     use crate::membrane::reference::Reference;
+    use crate::membrane::tensor::cross;
     use crate::membrane::Mesh;
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
