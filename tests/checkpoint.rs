@@ -256,6 +256,23 @@ fn a_run_killed_at_random_moments_resumes_to_the_same_outputs() {
     );
 }
 
+/// A run killed after its final checkpoint but before its end-of-run outputs were all written
+/// (the summary first, then the fit): `resume` writes what is missing, and the run's files are
+/// those of the uninterrupted run.
+#[test]
+fn a_run_killed_before_its_end_outputs_resumes_to_them() {
+    let d = fresh("end-outputs");
+    ok(&run_cmd(&d, 2).output().unwrap(), "run");
+    for missing in [&["fit.csv"][..], &["summary.json", "fit.csv"]] {
+        for f in missing {
+            std::fs::remove_file(d.join(f)).unwrap();
+        }
+        ok(&resume(&d, 1), "resume of an unfinished end");
+        assert!(d.join("summary.json").exists(), "{missing:?}: no summary");
+        assert_same_as_reference(&d, &format!("{missing:?} written by resume"));
+    }
+}
+
 #[test]
 fn a_damaged_newest_checkpoint_is_skipped_for_the_previous_one() {
     let d = fresh("damaged");

@@ -581,7 +581,31 @@ pub fn resume_to(dir: &Path, opts: &RunOptions, length: Option<RunLength>) -> Re
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
         .and_then(|v| v["steps"].as_u64());
-    if ck.step >= steps || summary_steps == Some(steps) {
+    let base = PathBuf::from(&ck.base);
+    let summarised = summary_steps == Some(steps);
+    let capsules = loaded.config.capsule.is_some();
+    // A run killed after its last checkpoint but before its end-of-run outputs were all
+    // written: the summary (written first) is missing, so the end is redone from the final
+    // checkpoint with no steps left; or the fit (written after the summary) is missing, so it
+    // is made from the rows. Nothing already written is lost or changed.
+    if ck.step >= steps && !summarised {
+        if crate::parallel::is_root() && !opts.quiet {
+            eprintln!("{}: writing the end-of-run outputs", dir.display());
+        }
+        return if capsules {
+            super::capsule_run::run_capsules_from(&loaded, dir, &base, Some(ck), opts)
+        } else {
+            super::run_fluid_from(&loaded, dir, Some(ck), opts)
+        }
+        .with_context(|| format!("finishing from {}", path.display()));
+    }
+    if summarised && capsules && !dir.join("fit.csv").exists() {
+        if crate::parallel::is_root() {
+            crate::analysis::summary::fit_run(dir, opts.quiet)?;
+        }
+        return Ok(Outcome::Finished);
+    }
+    if ck.step >= steps || summarised {
         if crate::parallel::is_root() {
             eprintln!(
                 "{}: already complete ({steps} steps); nothing changed",
@@ -590,8 +614,7 @@ pub fn resume_to(dir: &Path, opts: &RunOptions, length: Option<RunLength>) -> Re
         }
         return Ok(Outcome::Finished);
     }
-    let base = PathBuf::from(&ck.base);
-    if loaded.config.capsule.is_some() {
+    if capsules {
         super::capsule_run::run_capsules_from(&loaded, dir, &base, Some(ck), opts)
     } else {
         super::run_fluid_from(&loaded, dir, Some(ck), opts)
