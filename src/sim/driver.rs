@@ -581,31 +581,20 @@ pub fn resume_to(dir: &Path, opts: &RunOptions, length: Option<RunLength>) -> Re
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
         .and_then(|v| v["steps"].as_u64());
-    let base = PathBuf::from(&ck.base);
     let summarised = summary_steps == Some(steps);
     let capsules = loaded.config.capsule.is_some();
     // A run killed after its last checkpoint but before its end-of-run outputs were all
-    // written: the summary (written first) is missing, so the end is redone from the final
-    // checkpoint with no steps left; or the fit (written after the summary) is missing, so it
-    // is made from the rows. Nothing already written is lost or changed.
-    if ck.step >= steps && !summarised {
-        if crate::parallel::is_root() && !opts.quiet {
-            eprintln!("{}: writing the end-of-run outputs", dir.display());
-        }
-        return if capsules {
-            super::capsule_run::run_capsules_from(&loaded, dir, &base, Some(ck), opts)
-        } else {
-            super::run_fluid_from(&loaded, dir, Some(ck), opts)
-        }
-        .with_context(|| format!("finishing from {}", path.display()));
-    }
+    // written: without the summary (written first) it continues as any other, with no steps
+    // left, and writes them; without only the fit (written after the summary) the fit is made
+    // from the rows. Nothing already written is lost or changed.
+    let unfinished_end = ck.step == steps && !summarised;
     if summarised && capsules && !dir.join("fit.csv").exists() {
         if crate::parallel::is_root() {
             crate::analysis::summary::fit_run(dir, opts.quiet)?;
         }
         return Ok(Outcome::Finished);
     }
-    if ck.step >= steps || summarised {
+    if (ck.step >= steps || summarised) && !unfinished_end {
         if crate::parallel::is_root() {
             eprintln!(
                 "{}: already complete ({steps} steps); nothing changed",
@@ -614,6 +603,10 @@ pub fn resume_to(dir: &Path, opts: &RunOptions, length: Option<RunLength>) -> Re
         }
         return Ok(Outcome::Finished);
     }
+    if unfinished_end && crate::parallel::is_root() && !opts.quiet {
+        eprintln!("{}: writing the end-of-run outputs", dir.display());
+    }
+    let base = PathBuf::from(&ck.base);
     if capsules {
         super::capsule_run::run_capsules_from(&loaded, dir, &base, Some(ck), opts)
     } else {
