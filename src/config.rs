@@ -5,7 +5,9 @@
 //! ```toml
 //! [domain]
 //! size = [64, 64, 64]     # lattice nodes Nx, Ny, Nz; walls bound z
-//! tau = 1.0               # BGK relaxation time, > 1/2
+//! tau = 1.0               # relaxation time, > 1/2 (ν = (τ − ½)/3)
+//! collision = "trt"       # "trt" (two relaxation times, the default) or "bgk"
+//! # trt_magic = 0.25      # TRT only: Λ = (τ − ½)(τ⁻ − ½); ¼ at τ = 1 is BGK at τ = 1
 //! boundary_z = "walls"    # "walls" (moving half-way bounce-back) or "periodic"
 //! precision = "f64"       # population storage: "f64" or "f32" (shifted)
 //! streaming = "aa"       # "aa" (in place, one lattice, the default) or "two-lattice"; same results
@@ -63,9 +65,17 @@ pub enum Initial {
 pub struct Domain {
     /// Lattice nodes [Nx, Ny, Nz]; the wall gap is H = Nz.
     pub size: [usize; 3],
-    /// BGK relaxation time τ (ν = (τ − ½)/3).
+    /// Relaxation time τ (ν = (τ − ½)/3).
     #[serde(default = "default_tau")]
     pub tau: f64,
+    /// The collision ([`Collision`]): `"trt"` (the default; at τ = 1 bitwise the paper's BGK)
+    /// or `"bgk"`.
+    #[serde(default)]
+    pub collision: Collision,
+    /// TRT only: the magic parameter Λ = (τ − ½)(τ⁻ − ½) > 0 (default ¼, which at τ = 1 is
+    /// BGK at τ = 1). Steady TRT flows depend on τ only through ν at a fixed Λ.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trt_magic: Option<f64>,
     #[serde(default = "default_boundary")]
     pub boundary_z: BoundaryZ,
     #[serde(default = "default_precision")]
@@ -84,6 +94,37 @@ pub struct Domain {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub blocks: Option<[usize; 3]>,
 }
+/// The lattice-Boltzmann collision ([`crate::lattice::Rates`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Collision {
+    /// One relaxation time τ for every moment (the paper's). Its steady flows, and the
+    /// hydrodynamic size of an immersed boundary, move with τ (docs/design.md §2).
+    Bgk,
+    /// Two relaxation times: τ for the even moments (the viscosity) and τ⁻ = ½ + Λ/(τ − ½)
+    /// for the odd ones, at the fixed magic parameter Λ (`domain.trt_magic`, default ¼).
+    /// The default: at τ = 1 it is BGK at τ = 1 bit for bit, and at other τ it keeps the
+    /// steady flows of τ = 1 where BGK does not.
+    #[default]
+    Trt,
+}
+
+/// The default TRT magic parameter: ¼, where TRT at τ = 1 is BGK at τ = 1 (τ⁻ = τ), the
+/// paper's setting; at other τ it keeps the steady flows of τ = 1.
+pub const DEFAULT_TRT_MAGIC: f64 = 0.25;
+
+impl Domain {
+    /// The collision's relaxation rates of this domain.
+    pub fn rates(&self) -> crate::lattice::Rates {
+        match self.collision {
+            Collision::Bgk => crate::lattice::Rates::bgk(self.tau),
+            Collision::Trt => {
+                crate::lattice::Rates::trt(self.tau, self.trt_magic.unwrap_or(DEFAULT_TRT_MAGIC))
+            }
+        }
+    }
+}
+
 /// Where the fluid step runs: on the CPU's cores, or on an OpenCL device (the GPU backend, a
 /// build with `--features gpu`; serial runs only). The results are the same to round-off, and
 /// checkpoints resume on either.
@@ -641,6 +682,21 @@ fn validate(l: &Loaded) -> Result<(), ConfigError> {
             ),
         );
     }
+    match (c.domain.collision, c.domain.trt_magic) {
+        (Collision::Bgk, Some(_)) => {
+            return err(
+                "domain.trt_magic",
+                "applies only with domain.collision = \"trt\" (BGK has one relaxation time)".into(),
+            )
+        }
+        (Collision::Trt, Some(m)) if !(m.is_finite() && m > 0.0) => {
+            return err(
+                "domain.trt_magic",
+                format!("must be a positive number (Λ = (τ − ½)(τ⁻ − ½)), got {m}"),
+            )
+        }
+        _ => {}
+    }
     match (c.flow.reynolds, c.flow.shear_rate) {
         (Some(_), Some(_)) => {
             return err(
@@ -1119,5 +1175,39 @@ mod tests {
         let l = parse(BASE, "t.toml", &["contact.strength=10".into()]).unwrap();
         assert_eq!(l.config.contact.strength, 10.0);
         assert_eq!(l.config.contact.range, 1.0);
+    }
+
+    #[test]
+    fn the_collision_is_bgk_unless_asked_and_trt_takes_a_positive_magic_parameter() {
+        // The default is TRT at Λ = ¼, which at τ = 1 is BGK.
+        let l = parse(BASE, "t.toml", &["domain.tau=1.0".into()]).unwrap();
+        assert_eq!(l.config.domain.collision, Collision::Trt);
+        assert!(l.config.domain.rates().is_bgk());
+        let l = parse(BASE, "t.toml", &["domain.collision=\"bgk\"".into()]).unwrap();
+        assert!(l.config.domain.rates().is_bgk());
+        let l = parse(
+            BASE,
+            "t.toml",
+            &["domain.collision=\"trt\"".into(), "domain.tau=0.8".into()],
+        )
+        .unwrap();
+        let r = l.config.domain.rates();
+        // the default Λ = ¼: τ⁻ = ½ + ¼/0.3
+        assert!((1.0 / r.minus - (0.5 + 0.25 / 0.3)).abs() < 1e-14, "{r:?}");
+        for (set, says) in [
+            (
+                vec!["domain.collision=\"bgk\"", "domain.trt_magic=0.2"],
+                "only with domain.collision",
+            ),
+            (
+                vec!["domain.collision=\"trt\"", "domain.trt_magic=-1"],
+                "positive",
+            ),
+            (vec!["domain.collision=\"mrt\""], "domain.collision"),
+        ] {
+            let set: Vec<String> = set.into_iter().map(String::from).collect();
+            let e = parse(BASE, "t.toml", &set).unwrap_err().0;
+            assert!(e.contains("domain.") && e.contains(says), "{set:?}: {e}");
+        }
     }
 }

@@ -269,6 +269,59 @@ pub fn guo_source_i<T: Num>(i: usize, u: &[T; 3], force: &[T; 3], uf: T, omega: 
     ((cf - uf) * 3.0 + cu * cf * 9.0) * ((1.0 - 0.5 * omega) * W[i])
 }
 
+/// The collision's relaxation rates: ω⁺ for the part of the populations even in c (the
+/// viscous stress; ν = (1/ω⁺ − ½)/3) and ω⁻ for the part odd in c (the momentum flux's
+/// non-hydrodynamic moments). BGK is ω⁻ = ω⁺. The two-relaxation-time collision (TRT;
+/// Ginzburg, Verhaeghe & d'Humières 2008, Commun. Comput. Phys. 3 427) fixes the "magic"
+/// product Λ = (1/ω⁺ − ½)(1/ω⁻ − ½) instead: its steady solutions, boundary positions
+/// included, then depend on τ only through ν, so a run at another τ and the same Re gives
+/// the same steady flow. Λ = ¼ at τ = 1 is BGK at τ = 1 (ω⁻ = ω⁺ = 1).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Rates {
+    /// ω⁺ = 1/τ.
+    pub plus: f64,
+    /// ω⁻ (= ω⁺ for BGK).
+    pub minus: f64,
+}
+
+impl Rates {
+    /// BGK with relaxation time τ.
+    pub fn bgk(tau: f64) -> Self {
+        Rates {
+            plus: 1.0 / tau,
+            minus: 1.0 / tau,
+        }
+    }
+
+    /// TRT with relaxation time τ (ω⁺ = 1/τ) and magic parameter Λ > 0: τ⁻ = ½ + Λ/(τ − ½).
+    pub fn trt(tau: f64, magic: f64) -> Self {
+        Rates {
+            plus: 1.0 / tau,
+            minus: 1.0 / (0.5 + magic / (tau - 0.5)),
+        }
+    }
+
+    /// Whether both parts relax at one rate (BGK: the single-rate arithmetic).
+    pub fn is_bgk(&self) -> bool {
+        self.plus == self.minus
+    }
+
+    /// Whether these rates fit a fluid of relaxation time `tau`: ω⁺ = 1/τ and 0 < ω⁻ < 2.
+    pub fn check(&self, tau: f64) -> Result<(), String> {
+        if self.plus != 1.0 / tau {
+            return Err(format!(
+                "collision rate ω⁺ = {} is not 1/τ = {} of this fluid",
+                self.plus,
+                1.0 / tau
+            ));
+        }
+        if !(self.minus > 0.0 && self.minus < 2.0) {
+            return Err(format!("collision rate ω⁻ = {} outside (0, 2)", self.minus));
+        }
+        Ok(())
+    }
+}
+
 /// One BGK collision with Guo forcing of a cell's shifted populations, in place:
 /// f_i ← f_i + ω (f_i^eq − f_i) + S_i, with u = (j + F/2)/ρ the physical velocity
 /// (Guo et al. 2002).
@@ -278,18 +331,55 @@ pub fn guo_source_i<T: Num>(i: usize, u: &[T; 3], force: &[T; 3], uf: T, omega: 
 /// [`equilibrium_shifted_i`] and [`guo_source_i`] up to rounding.
 #[inline(always)]
 pub fn collide_bgk_guo<T: Num>(f: &mut [T; Q], force: [T; 3], omega: f64) -> [T; 3] {
-    collide_paired::<T, true>(f, force, omega)
+    collide_paired::<T, true>(
+        f,
+        force,
+        Rates {
+            plus: omega,
+            minus: omega,
+        },
+    )
 }
 
 /// BGK collision without a force (the kernel's variant for force-free cells).
 #[inline(always)]
 pub fn collide_bgk<T: Num>(f: &mut [T; Q], omega: f64) {
-    let _ = collide_paired::<T, false>(f, [T::splat(0.0); 3], omega);
+    let _ = collide_paired::<T, false>(
+        f,
+        [T::splat(0.0); 3],
+        Rates {
+            plus: omega,
+            minus: omega,
+        },
+    );
+}
+
+/// The collision with Guo forcing at `rates`: [`collide_bgk_guo`] where they are BGK's
+/// (bitwise), else the two-relaxation-time collision
+///
+///   f_i ← f_i − ω⁺ (f_i⁺ − e_i⁺) − ω⁻ (f_i⁻ − e_i⁻) + (1 − ω⁺/2) S_i⁺ + (1 − ω⁻/2) S_i⁻,
+///
+/// f_i^± = (f_i ± f_ī)/2 and e^±, S^± the parts of the equilibrium and of Guo's source even
+/// and odd in c (Ginzburg et al. 2008; the forcing split as in Seta 2013, Phys. Rev. E 87
+/// 063304). The momentum gains exactly F, as with BGK.
+#[inline(always)]
+pub fn collide_guo<T: Num>(f: &mut [T; Q], force: [T; 3], rates: Rates) -> [T; 3] {
+    collide_paired::<T, true>(f, force, rates)
+}
+
+/// [`collide_guo`] without a force.
+#[inline(always)]
+pub fn collide<T: Num>(f: &mut [T; Q], rates: Rates) {
+    let _ = collide_paired::<T, false>(f, [T::splat(0.0); 3], rates);
 }
 
 #[allow(clippy::absurd_extreme_comparisons, clippy::out_of_bounds_indexing)]
 #[inline(always)]
-fn collide_paired<T: Num, const FORCED: bool>(f: &mut [T; Q], force: [T; 3], omega: f64) -> [T; 3] {
+fn collide_paired<T: Num, const FORCED: bool>(
+    f: &mut [T; Q],
+    force: [T; 3],
+    rates: Rates,
+) -> [T; 3] {
     let (drho, j) = moments(f);
     let rho = drho + T::splat(1.0);
     let inv_rho = rho.recip();
@@ -303,8 +393,11 @@ fn collide_paired<T: Num, const FORCED: bool>(f: &mut [T; Q], force: [T; 3], ome
         [j[0] * inv_rho, j[1] * inv_rho, j[2] * inv_rho]
     };
     let usq15 = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]) * 1.5;
+    // ω⁺ for the even parts, ω⁻ for the odd ones (the same number for BGK).
+    let (omega, omega_odd) = (rates.plus, rates.minus);
     let keep = T::splat(1.0 - omega);
     let pre = 1.0 - 0.5 * omega;
+    let pre_odd = 1.0 - 0.5 * omega_odd;
     let uf3 = if FORCED {
         (u[0] * force[0] + u[1] * force[1] + u[2] * force[2]) * 3.0
     } else {
@@ -316,7 +409,10 @@ fn collide_paired<T: Num, const FORCED: bool>(f: &mut [T; Q], force: [T; 3], ome
     // direction i and its opposite ī get
     //   f_i ← (1 − ω) f_i + even + odd,  f_ī ← (1 − ω) f_ī + even − odd,
     //   even = K + (c·u) (B c·u + D c·F),  odd = Cc c·u + G c·F,
-    // which is ω f^eq + S of the textbook split into its parts even and odd in c.
+    // which is ω f^eq + S of the textbook split into its parts even and odd in c. For TRT,
+    // Cc and G take ω⁻, and the pair relaxes its even and odd parts separately:
+    //   a = even − ω⁺/2 (f_i + f_ī),  b = odd − ω⁻/2 (f_i − f_ī),
+    //   f_i ← f_i + (a + b),  f_ī ← f_ī + (a − b).
     let class = |wi: f64| {
         let ow = omega * wi;
         let base = (drho - rho * usq15) * ow;
@@ -325,7 +421,7 @@ fn collide_paired<T: Num, const FORCED: bool>(f: &mut [T; Q], force: [T; 3], ome
         } else {
             base
         };
-        (k, rho * (4.5 * ow), rho * (3.0 * ow))
+        (k, rho * (4.5 * ow), rho * (3.0 * (omega_odd * wi)))
     };
     let (k1, b1, c1) = class(W[1]);
     let (k2, b2, c2) = class(W[7]);
@@ -334,6 +430,9 @@ fn collide_paired<T: Num, const FORCED: bool>(f: &mut [T; Q], force: [T; 3], ome
         let (k0, _, _) = class(W[0]);
         f[0] = f[0].mul_add(keep, k0);
     }
+    let bgk = rates.is_bgk();
+    let half_plus = T::splat(-0.5 * omega);
+    let half_minus = T::splat(-0.5 * omega_odd);
     for_each_q!(I, {
         if I % 2 == 1 {
             const J: usize = I + 1;
@@ -342,12 +441,22 @@ fn collide_paired<T: Num, const FORCED: bool>(f: &mut [T; Q], force: [T; 3], ome
             let (even, odd) = if FORCED {
                 let cf = dot(&C[I], &force);
                 let t = b.mul_add(cu, cf * (9.0 * pre * W[I]));
-                (cu.mul_add(t, k), cc.mul_add(cu, cf * (3.0 * pre * W[I])))
+                (
+                    cu.mul_add(t, k),
+                    cc.mul_add(cu, cf * (3.0 * pre_odd * W[I])),
+                )
             } else {
                 ((b * cu).mul_add(cu, k), cc * cu)
             };
-            f[I] = f[I].mul_add(keep, even + odd);
-            f[J] = f[J].mul_add(keep, even - odd);
+            if bgk {
+                f[I] = f[I].mul_add(keep, even + odd);
+                f[J] = f[J].mul_add(keep, even - odd);
+            } else {
+                let a = (f[I] + f[J]).mul_add(half_plus, even);
+                let b = (f[I] - f[J]).mul_add(half_minus, odd);
+                f[I] += a + b;
+                f[J] += a - b;
+            }
         }
     });
     u
@@ -447,6 +556,97 @@ mod tests {
         assert!((d1 - d0).abs() < 1e-16);
         for a in 0..3 {
             assert!((j1[a] - j0[a] - force[a]).abs() < 1e-16, "axis {a}");
+        }
+    }
+
+    /// The textbook TRT collision with the forcing split by parity: each part of f, f^eq and
+    /// Guo's S relaxes at its own rate (the formula of [`collide_guo`]).
+    fn trt_textbook(f: &[f64; Q], force: [f64; 3], r: Rates) -> [f64; Q] {
+        let (drho, j) = moments(f);
+        let rho = 1.0 + drho;
+        let u: [f64; 3] = std::array::from_fn(|a| (j[a] + 0.5 * force[a]) / rho);
+        let usq15 = 1.5 * (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]);
+        let uf = u[0] * force[0] + u[1] * force[1] + u[2] * force[2];
+        let feq = |i: usize| equilibrium_shifted_i(i, drho, rho, &u, usq15);
+        // Guo's source without its (1 − ω/2) factor (ω = 0 there).
+        let s = |i: usize| guo_source_i(i, &u, &force, uf, 0.0);
+        std::array::from_fn(|i| {
+            let o = OPP[i];
+            let (fp, fm) = (0.5 * (f[i] + f[o]), 0.5 * (f[i] - f[o]));
+            let (ep, em) = (0.5 * (feq(i) + feq(o)), 0.5 * (feq(i) - feq(o)));
+            let (sp, sm) = (0.5 * (s(i) + s(o)), 0.5 * (s(i) - s(o)));
+            f[i] - r.plus * (fp - ep) - r.minus * (fm - em)
+                + (1.0 - 0.5 * r.plus) * sp
+                + (1.0 - 0.5 * r.minus) * sm
+        })
+    }
+
+    fn perturbed_state() -> [f64; Q] {
+        let mut f = equilibrium_shifted(0.003, [0.01, 0.02, -0.03]);
+        f[7] += 1e-3;
+        f[12] -= 4e-4;
+        f[3] += 2e-4;
+        f[16] -= 3e-4;
+        f
+    }
+
+    #[test]
+    fn trt_collision_equals_the_textbook_formula_and_keeps_the_conservation_laws() {
+        let force = [1e-4, -2e-4, 3e-5];
+        for (tau, magic) in [
+            (0.8, 0.25),
+            (0.6, 3.0 / 16.0),
+            (1.3, 1.0 / 12.0),
+            (1.0, 0.1),
+        ] {
+            let r = Rates::trt(tau, magic);
+            assert!(!r.is_bgk());
+            let lambda = (1.0 / r.plus - 0.5) * (1.0 / r.minus - 0.5);
+            assert!((lambda - magic).abs() < 1e-15, "Λ {lambda} vs {magic}");
+            let f0 = perturbed_state();
+            let expect = trt_textbook(&f0, force, r);
+            let mut f = f0;
+            collide_guo(&mut f, force, r);
+            for i in 0..Q {
+                // Differences of O(1e-3) populations: a few ulps of the largest.
+                assert!(
+                    (f[i] - expect[i]).abs() < 2e-17,
+                    "tau {tau} Λ {magic} direction {i}: {} vs {}",
+                    f[i],
+                    expect[i]
+                );
+            }
+            let ((d0, j0), (d1, j1)) = (moments(&f0), moments(&f));
+            assert!((d1 - d0).abs() < 1e-17, "mass");
+            for a in 0..3 {
+                assert!(
+                    (j1[a] - j0[a] - force[a]).abs() < 1e-17,
+                    "momentum axis {a}"
+                );
+            }
+            // The force-free variant is the forced one at F = 0.
+            let (mut a, mut b) = (f0, f0);
+            collide(&mut a, r);
+            collide_guo(&mut b, [0.0; 3], r);
+            assert_eq!(a, b);
+        }
+    }
+
+    #[test]
+    fn trt_at_equal_rates_is_bgk_and_magic_quarter_at_tau_one_is_bgk_at_tau_one() {
+        let force = [1e-4, -2e-4, 3e-5];
+        // Λ = ¼ at τ = 1 gives ω⁻ = 1 exactly, so the single-rate path runs.
+        assert!(Rates::trt(1.0, 0.25).is_bgk());
+        let (mut a, mut b) = (perturbed_state(), perturbed_state());
+        collide_guo(&mut a, force, Rates::trt(1.0, 0.25));
+        collide_bgk_guo(&mut b, force, 1.0);
+        assert_eq!(a, b);
+        // And the two-rate arithmetic with ω⁻ = ω⁺ agrees with BGK to round-off.
+        let t = trt_textbook(&perturbed_state(), force, Rates::bgk(0.8));
+        let mut c = perturbed_state();
+        collide_bgk_guo(&mut c, force, 1.0 / 0.8);
+        for i in 0..Q {
+            assert!((t[i] - c[i]).abs() < 2e-17, "direction {i}");
         }
     }
 }

@@ -44,6 +44,9 @@ pub trait FluidSolver: Send + Sync {
     fn import_populations(&mut self, bytes: &[u8], steps: u64) -> Result<(), String>;
     /// [`Fluid::keep_step_velocity`].
     fn keep_step_velocity(&mut self, on: bool);
+    /// Sets the collision's relaxation rates ([`Fluid::set_rates`]); an error where they do
+    /// not fit this fluid's τ.
+    fn set_rates(&mut self, rates: crate::lattice::Rates) -> Result<(), String>;
     /// The rows and planes of the lattice that this process's force field holds, and where
     /// ([`ibm::RowWindow`]): the whole lattice for a serial fluid, the block and its halo
     /// offsets for a distributed one.
@@ -163,6 +166,11 @@ impl<S: Storage> FluidSolver for Fluid<S> {
     }
     fn keep_step_velocity(&mut self, on: bool) {
         Fluid::keep_step_velocity(self, on)
+    }
+    fn set_rates(&mut self, rates: crate::lattice::Rates) -> Result<(), String> {
+        rates.check(self.tau())?;
+        Fluid::set_rates(self, rates);
+        Ok(())
     }
     fn interpolate(
         &self,

@@ -66,10 +66,17 @@ fn compare_step<S: GpuStorage>(
     b: ZBoundary,
     steps: usize,
     streaming: Streaming,
+    trt: bool,
 ) -> [f64; 4] {
     let tau = 0.8;
     let mut c = cpu::<S>(size, tau, b);
     let mut g = gpu_with::<S>(size, tau, b, streaming);
+    if trt {
+        // Λ = 3/16: ω⁻ = 1/1.125 ≠ ω⁺, the two-rate arithmetic on both devices.
+        let r = capsflow::lattice::Rates::trt(tau, 3.0 / 16.0);
+        FluidSolver::set_rates(&mut c, r).unwrap();
+        FluidSolver::set_rates(&mut g, r).unwrap();
+    }
     c.init_couette(2e-3 / size[2] as f64);
     g.init_couette(2e-3 / size[2] as f64);
     c.keep_step_velocity(true);
@@ -153,11 +160,15 @@ fn gpu_fluid_step_matches_the_cpu_step_in_both_precisions() {
         .into_iter()
         .flat_map(|nx| [walls(1e-3), ZBoundary::Periodic].map(|b| ([nx, 7, 9], b)))
     {
-        for streaming in [Streaming::TwoLattice, Streaming::Aa] {
+        for (streaming, trt) in [
+            (Streaming::TwoLattice, false),
+            (Streaming::Aa, false),
+            (Streaming::Aa, true),
+        ] {
             // 41 steps: the AA pattern ends in its swapped layout
-            let d64 = compare_step::<f64>(size, b, 41, streaming);
-            let d32 = compare_step::<f32>(size, b, 41, streaming);
-            eprintln!("{size:?} {b:?} {streaming:?}: f64 {d64:?}, f32 {d32:?}");
+            let d64 = compare_step::<f64>(size, b, 41, streaming, trt);
+            let d32 = compare_step::<f32>(size, b, 41, streaming, trt);
+            eprintln!("{size:?} {b:?} {streaming:?} TRT {trt}: f64 {d64:?}, f32 {d32:?}");
             let what = [
                 "populations",
                 "step velocity",

@@ -103,7 +103,8 @@ pub struct Fluid<S: Storage> {
     pitch: usize,
     stride: usize,
     tau: f64,
-    omega: f64,
+    /// The collision's relaxation rates (BGK unless [`Self::set_rates`] says otherwise).
+    rates: lattice::Rates,
     boundary: ZBoundary,
     /// The wall velocity at the bottom (z = −½) and top (z = Nz − ½) sides, `None` where that
     /// side is periodic: both for [`ZBoundary::Periodic`], one or both for a block of a
@@ -172,7 +173,7 @@ impl<S: Storage> Fluid<S> {
             pitch,
             stride,
             tau,
-            omega: 1.0 / tau,
+            rates: lattice::Rates::bgk(tau),
             boundary,
             walls: match boundary {
                 ZBoundary::Walls { bottom, top } => [Some(bottom), Some(top)],
@@ -191,6 +192,20 @@ impl<S: Storage> Fluid<S> {
             step_u: None,
             step_u_at: u64::MAX,
         }
+    }
+
+    /// Sets the collision's relaxation rates ([`lattice::Rates`]; BGK at τ by default). Their
+    /// ω⁺ must be this fluid's 1/τ: τ alone sets the viscosity.
+    pub fn set_rates(&mut self, rates: lattice::Rates) {
+        if let Err(e) = rates.check(self.tau) {
+            panic!("{e}");
+        }
+        self.rates = rates;
+    }
+
+    /// The collision's relaxation rates.
+    pub fn rates(&self) -> lattice::Rates {
+        self.rates
     }
 
     /// Keep (or stop keeping) the velocity of each step in the forced rows, as the collision
@@ -581,7 +596,7 @@ impl<S: Storage> Fluid<S> {
             }
         });
         let force = self.force.f.as_ptr().add(fbase);
-        let omega = self.omega;
+        let rates = self.rates;
         let blocks = pitch / l_;
         // Streaming stores need aligned whole cache lines: every array starts 64-byte aligned,
         // `stride` and `pitch` are whole lines, so every block is one aligned line.
@@ -635,14 +650,14 @@ impl<S: Storage> Fluid<S> {
                         })
                     };
                 }
-                let u = lattice::collide_bgk_guo(&mut fl, fv, omega);
+                let u = lattice::collide_guo(&mut fl, fv, rates);
                 if let Some(vel) = vel {
                     for l in 0..l_.min(nx - x0) {
                         *vel.0.add(fbase + x0 + l) = [u[0].lane(l), u[1].lane(l), u[2].lane(l)];
                     }
                 }
             } else {
-                lattice::collide_bgk(&mut fl, omega);
+                lattice::collide(&mut fl, rates);
             }
             if KIND == AA_NEIGHBOUR {
                 if edge {
@@ -752,9 +767,9 @@ impl<S: Storage> Fluid<S> {
             let r = fbase..fbase + len;
             let force = &self.force.f[r];
             let vel = vel.map(|v| std::slice::from_raw_parts_mut(v.0.add(fbase), len));
-            collide_cells::<true>(&mut scratch[..Q * len], len, force, self.omega, vel);
+            collide_cells::<true>(&mut scratch[..Q * len], len, force, self.rates, vel);
         } else {
-            collide_cells::<false>(&mut scratch[..Q * len], len, &[], self.omega, None);
+            collide_cells::<false>(&mut scratch[..Q * len], len, &[], self.rates, None);
         }
         for i in 0..Q {
             let zt = z as isize + C[i][2] as isize;
@@ -1211,7 +1226,7 @@ fn collide_cells<const FORCED: bool>(
     scratch: &mut [f64],
     nx: usize,
     force: &[[f64; 3]],
-    omega: f64,
+    rates: lattice::Rates,
     mut vel: Option<&mut [[f64; 3]]>,
 ) {
     use lattice::Lanes;
@@ -1227,14 +1242,14 @@ fn collide_cells<const FORCED: bool>(
             for a in 0..3 {
                 fv[a].0 = std::array::from_fn(|l| force[x0 + l][a]);
             }
-            let u = lattice::collide_bgk_guo(&mut f, fv, omega);
+            let u = lattice::collide_guo(&mut f, fv, rates);
             if let Some(v) = vel.as_mut() {
                 for l in 0..LANES {
                     v[x0 + l] = [u[0].0[l], u[1].0[l], u[2].0[l]];
                 }
             }
         } else {
-            lattice::collide_bgk(&mut f, omega);
+            lattice::collide(&mut f, rates);
         }
         crate::for_each_q!(I, {
             scratch[I * nx + x0..][..LANES].copy_from_slice(&f[I].0);
@@ -1246,12 +1261,12 @@ fn collide_cells<const FORCED: bool>(
             f[i] = scratch[i * nx + x];
         }
         if FORCED {
-            let u = lattice::collide_bgk_guo(&mut f, force[x], omega);
+            let u = lattice::collide_guo(&mut f, force[x], rates);
             if let Some(v) = vel.as_mut() {
                 v[x] = u;
             }
         } else {
-            lattice::collide_bgk(&mut f, omega);
+            lattice::collide(&mut f, rates);
         }
         for i in 0..Q {
             scratch[i * nx + x] = f[i];

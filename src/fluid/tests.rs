@@ -191,6 +191,123 @@ fn check_slip(tau: f64, mode: Streaming) {
     );
 }
 
+/// The steady channel flow of [`poiseuille`] with the TRT collision, in a box `nx` wide (16:
+/// the vector rows; 2: the row-block path), minus the exact parabola: (the error's mean, its
+/// spread about the mean), relative to the parabola's peak.
+fn trt_poiseuille_slip<S: Storage>(tau: f64, magic: f64, nx: usize, mode: Streaming) -> (f64, f64) {
+    let g = 1e-6;
+    let nz = 16;
+    let mut fl = Fluid::<S>::with_streaming([nx, 2, nz], tau, walls(0.0), mode);
+    fl.set_rates(lattice::Rates::trt(tau, magic));
+    fl.force.set_uniform(Some([g, 0.0, 0.0]));
+    let tol = if S::NAME == "f32" { 1e-13 } else { 1e-17 };
+    run_to_steady(&mut fl, tol, 400_000);
+    let nu = (tau - 0.5) / 3.0;
+    let h = nz as f64;
+    let u = profile(&fl);
+    let d: Vec<f64> = (0..nz)
+        .map(|z| u[z] - g / (2.0 * nu) * (z as f64 + 0.5) * (h - 0.5 - z as f64))
+        .collect();
+    let umax = g / (8.0 * nu) * h * h;
+    let mean = d.iter().sum::<f64>() / nz as f64;
+    let spread = d.iter().map(|x| (x - mean).abs()).fold(0.0, f64::max);
+    (mean / umax, spread / umax)
+}
+
+#[test]
+fn trt_walls_sit_where_the_magic_parameter_puts_them_at_every_tau() {
+    // TRT with half-way bounce-back: the parabola plus the uniform slip
+    // u_s = g (16Λ − 3)/(24 ν) at the magic parameter Λ, for every τ (Ginzburg et al. 2008).
+    // Λ = 3/16: exact walls at τ = 0.6, 1 and 1.7, where BGK slips (the test above); Λ = ¼:
+    // the slip of BGK at τ = 1, at every τ. Tolerances: 1e-8 of the peak (the steady state is
+    // reached to 1e-17 per 100 steps), the slip to 1e-6 of itself.
+    for mode in MODES {
+        for nx in [2, 16] {
+            for tau in [0.6, 1.0, 1.7] {
+                let (mean, spread) = trt_poiseuille_slip::<f64>(tau, 3.0 / 16.0, nx, mode);
+                assert!(
+                    mean.abs() < 1e-8 && spread < 1e-8,
+                    "{mode:?} nx {nx} tau {tau} Λ 3/16: slip {mean:e}, spread {spread:e}"
+                );
+                let (mean, spread) = trt_poiseuille_slip::<f64>(tau, 0.25, nx, mode);
+                let nu = (tau - 0.5) / 3.0;
+                let umax = 1e-6 / (8.0 * nu) * 256.0;
+                let expect = 1e-6 / (24.0 * nu) / umax;
+                assert!(
+                    spread < 1e-8 && (mean / expect - 1.0).abs() < 1e-6,
+                    "{mode:?} nx {nx} tau {tau} Λ 1/4: slip {mean:e} (expected {expect:e}), \
+                     spread {spread:e}"
+                );
+            }
+        }
+    }
+    // f32 storage, the paper's velocities: exact walls to f32's resolution of the peak.
+    let (mean, spread) = trt_poiseuille_slip::<f32>(0.7, 3.0 / 16.0, 16, Streaming::Aa);
+    assert!(
+        mean.abs() < 1e-4 && spread < 1e-4,
+        "f32: {mean:e}, {spread:e}"
+    );
+}
+
+/// ν times the steady velocity at a local force (a 2 × 2 × 2 cell block weighted as the
+/// two-point kernel weights a point between the cells, walls at rest): the self-mobility of
+/// an immersed-boundary node, read back with the same weights, scaled by the viscosity.
+fn local_force_response(tau: f64, rates: lattice::Rates) -> f64 {
+    let size = [16, 8, 12];
+    let mut fl = Fluid::<f64>::with_streaming(size, tau, walls(0.0), Streaming::Aa);
+    fl.set_rates(rates);
+    let (p, w) = ([7, 3, 5], [0.3, 0.6, 0.45]);
+    let cells: Vec<(usize, f64)> = (0..8)
+        .map(|k| {
+            let d = [k & 1, (k >> 1) & 1, (k >> 2) & 1];
+            let wt: f64 = (0..3)
+                .map(|a| if d[a] == 0 { 1.0 - w[a] } else { w[a] })
+                .product();
+            (fl.index(p[0] + d[0], p[1] + d[1], p[2] + d[2]), wt)
+        })
+        .collect();
+    for &(idx, wt) in &cells {
+        fl.force.add(idx, [1e-7 * wt, 0.0, 0.0]);
+    }
+    run_to_steady(&mut fl, 1e-20, 400_000);
+    let nu = (tau - 0.5) / 3.0;
+    nu * cells
+        .iter()
+        .map(|&(idx, wt)| wt * fl.velocity(idx)[0])
+        .sum::<f64>()
+}
+
+#[test]
+fn trt_steady_flow_at_a_local_force_does_not_depend_on_tau() {
+    // At a fixed magic parameter the TRT steady state depends on τ only through ν, so ν u at
+    // the force is the same at every τ; with BGK it is not (its Λ = (τ − ½)² moves with τ).
+    // This is what keeps an immersed boundary's hydrodynamic size from moving with τ.
+    // Measured: BGK −14.7 % at τ = 0.7 and +36.6 % at τ = 1.6 against τ = 1; TRT −0.9e-4
+    // and +1.8e-4 (Guo's source, split by parity, leaves a small τ dependence where the
+    // force varies from cell to cell). Bounds: TRT within 1e-3, BGK beyond 5 %.
+    let taus = [0.7, 1.0, 1.6];
+    let trt: Vec<f64> = taus
+        .iter()
+        .map(|&t| local_force_response(t, lattice::Rates::trt(t, 0.25)))
+        .collect();
+    let bgk: Vec<f64> = taus
+        .iter()
+        .map(|&t| local_force_response(t, lattice::Rates::bgk(t)))
+        .collect();
+    eprintln!("ν u at a local force, τ {taus:?}: TRT Λ = 1/4 {trt:?}, BGK {bgk:?}");
+    // τ = 1 is the same collision both ways.
+    assert!((trt[1] / bgk[1] - 1.0).abs() < 1e-12);
+    for k in [0, 2] {
+        let (t, b) = (trt[k] / trt[1] - 1.0, bgk[k] / bgk[1] - 1.0);
+        assert!(t.abs() < 1e-3, "TRT at τ {}: {t:e} from τ = 1", taus[k]);
+        assert!(
+            b.abs() > 5e-2,
+            "BGK at τ {}: only {b:e} from τ = 1",
+            taus[k]
+        );
+    }
+}
+
 /// Slip of the BGK half-way bounce-back in body-force driven channel flow.
 fn slip_velocity(tau: f64, g: f64) -> f64 {
     let lambda = (tau - 0.5) * (tau - 0.5);

@@ -59,7 +59,7 @@ __constant int WSLOT[19] = {-1, -1, -1, -1, -1, 0, 0, -1, -1, -1, -1, 1, 1, 2, 2
         return acc;                                                                          \
     }                                                                                        \
     inline void collide_##N(R* fl, const R* F, const int forced, const double omega,         \
-                            R* u) {                                                          \
+                            const double omega_m, R* u) {                                    \
         R drho = fl[0];                                                                      \
         R j[3] = {(R)0.0, (R)0.0, (R)0.0};                                                   \
         for (int i = 1; i < 19; i += 2) {                                                    \
@@ -81,6 +81,10 @@ __constant int WSLOT[19] = {-1, -1, -1, -1, -1, 0, 0, -1, -1, -1, -1, 1, 1, 2, 2
         const R usq15 = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]) * (R)1.5;                  \
         const R keep = (R)(1.0 - omega);                                                     \
         const double pre = 1.0 - 0.5 * omega;                                                \
+        const double pre_m = 1.0 - 0.5 * omega_m;                                            \
+        const int bgk = omega_m == omega;                                                    \
+        const R half_p = (R)(-0.5 * omega);                                                  \
+        const R half_m = (R)(-0.5 * omega_m);                                                \
         const R uf3 = forced ? (u[0] * F[0] + u[1] * F[1] + u[2] * F[2]) * (R)3.0 : (R)0.0;  \
         R kk[3], bb[3], cc[3];                                                               \
         const double wcls[3] = {WT[0], WT[1], WT[7]};                                        \
@@ -89,7 +93,7 @@ __constant int WSLOT[19] = {-1, -1, -1, -1, -1, 0, 0, -1, -1, -1, -1, 1, 1, 2, 2
             const R base = (drho - rho * usq15) * (R)ow;                                     \
             kk[k] = forced ? base - uf3 * (R)(pre * wcls[k]) : base;                         \
             bb[k] = rho * (R)(4.5 * ow);                                                     \
-            cc[k] = rho * (R)(3.0 * ow);                                                     \
+            cc[k] = rho * (R)(3.0 * (omega_m * wcls[k]));                                    \
         }                                                                                    \
         fl[0] = fma(fl[0], keep, kk[0]);                                                     \
         for (int i = 1; i < 19; i += 2) {                                                    \
@@ -100,13 +104,20 @@ __constant int WSLOT[19] = {-1, -1, -1, -1, -1, 0, 0, -1, -1, -1, -1, 1, 1, 2, 2
                 const R cf = dotc_##N(i, F[0], F[1], F[2]);                                  \
                 const R t = fma(bb[k], cu, cf * (R)(9.0 * pre * WT[i]));                     \
                 even = fma(cu, t, kk[k]);                                                    \
-                odd = fma(cc[k], cu, cf * (R)(3.0 * pre * WT[i]));                           \
+                odd = fma(cc[k], cu, cf * (R)(3.0 * pre_m * WT[i]));                         \
             } else {                                                                         \
                 even = fma(bb[k] * cu, cu, kk[k]);                                           \
                 odd = cc[k] * cu;                                                            \
             }                                                                                \
-            fl[i] = fma(fl[i], keep, even + odd);                                            \
-            fl[i + 1] = fma(fl[i + 1], keep, even - odd);                                    \
+            if (bgk) {                                                                       \
+                fl[i] = fma(fl[i], keep, even + odd);                                        \
+                fl[i + 1] = fma(fl[i + 1], keep, even - odd);                                \
+            } else {                                                                         \
+                const R a = fma(fl[i] + fl[i + 1], half_p, even);                            \
+                const R b = fma(fl[i] - fl[i + 1], half_m, odd);                             \
+                fl[i] = fl[i] + (a + b);                                                     \
+                fl[i + 1] = fl[i + 1] + (a - b);                                             \
+            }                                                                                \
         }                                                                                    \
     }
 
@@ -129,7 +140,8 @@ DEFINE_COLLIDE(float, f)
 kernel void lb_step(global const st* f, global st* g, global const double* force,
                     global const int* slot, global double* vel, const int keep_vel,
                     global double* wallx, const int nx, const int ny, const int nz,
-                    const double omega, const int mode, const int wall_bot, const int wall_top,
+                    const double omega, const double omega_m, const int mode, const int wall_bot,
+                    const int wall_top,
                     const double ubx, const double uby, const double ubz, const double utx,
                     const double uty, const double utz) {
     const int x = get_global_id(0);
@@ -195,15 +207,15 @@ kernel void lb_step(global const st* f, global st* g, global const double* force
     if (wide) {
         float ff[19], Ff[3] = {(float)Fd[0], (float)Fd[1], (float)Fd[2]}, uf[3];
         for (int i = 0; i < 19; i++) ff[i] = (float)fd[i];
-        collide_f(ff, Ff, forced, omega, uf);
+        collide_f(ff, Ff, forced, omega, omega_m, uf);
         for (int i = 0; i < 19; i++) g[out[i]] = ff[i];
         for (int a = 0; a < 3; a++) u[a] = (double)uf[a];
     } else {
-        collide_d(fd, Fd, forced, omega, u);
+        collide_d(fd, Fd, forced, omega, omega_m, u);
         for (int i = 0; i < 19; i++) g[out[i]] = (st)fd[i];
     }
 #else
-    collide_d(fd, Fd, forced, omega, u);
+    collide_d(fd, Fd, forced, omega, omega_m, u);
     for (int i = 0; i < 19; i++) g[out[i]] = fd[i];
 #endif
     if (forced && keep_vel) {

@@ -226,6 +226,8 @@ pub struct GpuFluid<S: GpuStorage> {
     wall_buf: Buffer<f64>,
     size: [usize; 3],
     tau: f64,
+    /// The collision's rates ([`crate::lattice::Rates`]), the CPU's arithmetic either way.
+    rates: crate::lattice::Rates,
     boundary: ZBoundary,
     steps: u64,
     force: ForceField,
@@ -308,6 +310,7 @@ impl<S: GpuStorage> GpuFluid<S> {
             wall_buf,
             size,
             tau,
+            rates: crate::lattice::Rates::bgk(tau),
             boundary,
             steps: 0,
             force: ForceField::new(nx, ny, nz),
@@ -444,7 +447,8 @@ impl<S: GpuStorage> GpuFluid<S> {
             ZBoundary::Periodic => (0, [0.0; 3], 0, [0.0; 3]),
         };
         let keep: cl_int = (!self.step_u.is_empty()) as cl_int;
-        let omega: cl_double = 1.0 / self.tau;
+        let omega: cl_double = self.rates.plus;
+        let omega_m: cl_double = self.rates.minus;
         let mode: cl_int = match (self.streaming, self.swapped) {
             (Streaming::TwoLattice, _) => 0,
             (Streaming::Aa, false) => 1,
@@ -474,6 +478,7 @@ impl<S: GpuStorage> GpuFluid<S> {
                     .set_arg(&nyi)
                     .set_arg(&nzi)
                     .set_arg(&omega)
+                    .set_arg(&omega_m)
                     .set_arg(&mode)
                     .set_arg(&wbi)
                     .set_arg(&wti);
@@ -616,6 +621,11 @@ impl<S: GpuStorage> FluidSolver for GpuFluid<S> {
     }
     fn import_populations(&mut self, bytes: &[u8], steps: u64) -> Result<(), String> {
         self.upload_populations(bytes, steps)
+    }
+    fn set_rates(&mut self, rates: crate::lattice::Rates) -> Result<(), String> {
+        rates.check(self.tau)?;
+        self.rates = rates;
+        Ok(())
     }
     fn keep_step_velocity(&mut self, on: bool) {
         self.step_u = if on {

@@ -465,6 +465,11 @@ impl<S: Storage> FluidSolver for DistributedFluid<S> {
     fn keep_step_velocity(&mut self, on: bool) {
         self.local.keep_step_velocity(on)
     }
+    fn set_rates(&mut self, rates: crate::lattice::Rates) -> Result<(), String> {
+        rates.check(self.tau)?;
+        self.local.set_rates(rates);
+        Ok(())
+    }
     /// The block's own rows and planes, inside its halo: spreading onto them sums each cell
     /// in the serial order ([`ibm::spread_window`]); every rank is given the nodes near it.
     fn force_window(&self, _grid: &Grid) -> ibm::RowWindow {

@@ -61,6 +61,8 @@ pub fn build_fluid_in(
         )
         .map_err(anyhow::Error::msg)?,
     };
+    fl.set_rates(dom.rates())
+        .map_err(|e| anyhow::anyhow!("domain.collision: {e}"))?;
     match c.flow.initial {
         Initial::Couette if d.shear_rate > 0.0 => fl.init_couette(d.shear_rate),
         _ => fl.init_rest(),
