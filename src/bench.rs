@@ -72,6 +72,10 @@ pub struct FluidBench {
     /// The forced step again, keeping the step velocity for the interpolation as a coupled
     /// run does ([`Fluid::keep_step_velocity`]): 24 more bytes written per cell.
     pub forced_keeping_velocity_ms_per_step: f64,
+    /// The forced step with the two-rate TRT arithmetic (Λ = 3/16 at this τ = 1, so
+    /// ω⁻ ≠ ω⁺; at Λ = ¼ and τ = 1 TRT runs BGK's arithmetic), and over the BGK step.
+    pub trt_ms_per_step: f64,
+    pub trt_over_bgk: f64,
 }
 
 /// Times `steps` complete fluid steps (force field present everywhere, moving walls) at `size`,
@@ -127,6 +131,9 @@ pub fn bench_fluid<S: Storage>(
     fl.force.set_uniform(Some([1e-9, 0.0, 0.0]));
     fl.keep_step_velocity(true);
     let keeping = ms_per_step(&mut fl);
+    fl.keep_step_velocity(false);
+    fl.set_rates(crate::lattice::Rates::trt(1.0, 3.0 / 16.0));
+    let trt = ms_per_step(&mut fl);
     let cells = (size[0] * size[1] * size[2]) as f64;
     let mlups = cells * steps as f64 / dt / 1e6;
     let ms_aa_steps = (streaming == Streaming::Aa && steps >= 2)
@@ -158,6 +165,8 @@ pub fn bench_fluid<S: Storage>(
         force_free_ms_per_step: force_free,
         forced_over_force_free: dt / steps as f64 * 1e3 / force_free,
         forced_keeping_velocity_ms_per_step: keeping,
+        trt_ms_per_step: trt,
+        trt_over_bgk: trt / (dt / steps as f64 * 1e3),
     }
 }
 
@@ -557,6 +566,11 @@ impl std::fmt::Display for FluidBench {
             r.force_free_ms_per_step,
             r.forced_over_force_free,
             r.forced_keeping_velocity_ms_per_step
+        )?;
+        write!(
+            f,
+            "\nforced, two relaxation times (TRT): {:.2} ms/step, {:.2}× the BGK step",
+            r.trt_ms_per_step, r.trt_over_bgk
         )?;
         Ok(())
     }

@@ -113,6 +113,16 @@ pub enum Collision {
 /// paper's setting; at other τ it keeps the steady flows of τ = 1.
 pub const DEFAULT_TRT_MAGIC: f64 = 0.25;
 
+impl Collision {
+    /// The name used in configurations (`"bgk"`, `"trt"`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Collision::Bgk => "bgk",
+            Collision::Trt => "trt",
+        }
+    }
+}
+
 impl Domain {
     /// The collision's relaxation rates of this domain.
     pub fn rates(&self) -> crate::lattice::Rates {

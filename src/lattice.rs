@@ -331,7 +331,7 @@ impl Rates {
 /// [`equilibrium_shifted_i`] and [`guo_source_i`] up to rounding.
 #[inline(always)]
 pub fn collide_bgk_guo<T: Num>(f: &mut [T; Q], force: [T; 3], omega: f64) -> [T; 3] {
-    collide_paired::<T, true>(
+    collide_paired::<T, true, false>(
         f,
         force,
         Rates {
@@ -344,7 +344,7 @@ pub fn collide_bgk_guo<T: Num>(f: &mut [T; Q], force: [T; 3], omega: f64) -> [T;
 /// BGK collision without a force (the kernel's variant for force-free cells).
 #[inline(always)]
 pub fn collide_bgk<T: Num>(f: &mut [T; Q], omega: f64) {
-    let _ = collide_paired::<T, false>(
+    let _ = collide_paired::<T, false, false>(
         f,
         [T::splat(0.0); 3],
         Rates {
@@ -364,18 +364,28 @@ pub fn collide_bgk<T: Num>(f: &mut [T; Q], omega: f64) {
 /// 063304). The momentum gains exactly F, as with BGK.
 #[inline(always)]
 pub fn collide_guo<T: Num>(f: &mut [T; Q], force: [T; 3], rates: Rates) -> [T; 3] {
-    collide_paired::<T, true>(f, force, rates)
+    // Two instances, so that BGK's arithmetic carries no trace of the second rate.
+    if rates.is_bgk() {
+        collide_paired::<T, true, false>(f, force, rates)
+    } else {
+        collide_paired::<T, true, true>(f, force, rates)
+    }
 }
 
 /// [`collide_guo`] without a force.
 #[inline(always)]
 pub fn collide<T: Num>(f: &mut [T; Q], rates: Rates) {
-    let _ = collide_paired::<T, false>(f, [T::splat(0.0); 3], rates);
+    let zero = [T::splat(0.0); 3];
+    let _ = if rates.is_bgk() {
+        collide_paired::<T, false, false>(f, zero, rates)
+    } else {
+        collide_paired::<T, false, true>(f, zero, rates)
+    };
 }
 
 #[allow(clippy::absurd_extreme_comparisons, clippy::out_of_bounds_indexing)]
 #[inline(always)]
-fn collide_paired<T: Num, const FORCED: bool>(
+fn collide_paired<T: Num, const FORCED: bool, const TRT: bool>(
     f: &mut [T; Q],
     force: [T; 3],
     rates: Rates,
@@ -430,7 +440,6 @@ fn collide_paired<T: Num, const FORCED: bool>(
         let (k0, _, _) = class(W[0]);
         f[0] = f[0].mul_add(keep, k0);
     }
-    let bgk = rates.is_bgk();
     let half_plus = T::splat(-0.5 * omega);
     let half_minus = T::splat(-0.5 * omega_odd);
     for_each_q!(I, {
@@ -448,7 +457,7 @@ fn collide_paired<T: Num, const FORCED: bool>(
             } else {
                 ((b * cu).mul_add(cu, k), cc * cu)
             };
-            if bgk {
+            if !TRT {
                 f[I] = f[I].mul_add(keep, even + odd);
                 f[J] = f[J].mul_add(keep, even - odd);
             } else {

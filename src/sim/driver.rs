@@ -512,6 +512,29 @@ pub fn extend_config(config: &str, length: RunLength) -> Result<String> {
     toml::to_string(&table).context("serialising the extended configuration")
 }
 
+/// The checkpoint configuration `config` with `domain.collision = "bgk"` where it names no
+/// collision: checkpoints written before the collision could be chosen (and TRT became the
+/// default) ran BGK, and go on with it. Runs since then store the collision they use
+/// ([`crate::sim::config_text`]).
+pub fn collision_of_older_checkpoints(config: &str) -> Result<String> {
+    let mut table: toml::Table = config
+        .parse()
+        .context("the configuration stored in the checkpoint")?;
+    let domain = table
+        .entry("domain")
+        .or_insert_with(|| toml::Value::Table(Default::default()))
+        .as_table_mut()
+        .context("the stored configuration's `domain` is not a table")?;
+    if domain.contains_key("collision") {
+        return Ok(config.to_string());
+    }
+    domain.insert(
+        "collision".into(),
+        crate::config::Collision::Bgk.name().into(),
+    );
+    toml::to_string(&table).context("serialising the configuration")
+}
+
 /// The configuration a run resumes with: the checkpoint's, or with `length` its `[run]`
 /// ending there instead ([`extend_config`]; then `ck.config` is updated, so that the
 /// checkpoints to come carry it, and so is `dir/config.resolved.toml`). The new end must lie
@@ -523,6 +546,7 @@ pub fn checkpoint_config(
     length: Option<RunLength>,
     opts: &RunOptions,
 ) -> Result<crate::config::Loaded> {
+    ck.config = collision_of_older_checkpoints(&ck.config)?;
     if let Some(length) = length {
         ck.config = extend_config(&ck.config, length)?;
     }
@@ -629,4 +653,25 @@ pub fn restore_fluid(fl: &mut dyn super::FluidSolver, ck: &Checkpoint) -> Result
     );
     fl.import_populations(&ck.populations, ck.step)
         .map_err(|e| anyhow::anyhow!("checkpoint: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn checkpoints_that_name_no_collision_resume_with_bgk_and_new_ones_name_theirs() {
+        let old = "[domain]\nsize = [8, 6, 10]\ntau = 0.8\n\n[flow]\nshear_rate = 1e-3\n\n\
+                   [run]\nsteps = 100\noutput_every = 10\n";
+        let text = collision_of_older_checkpoints(old).unwrap();
+        let l = crate::config::parse(&text, "t.toml", &[]).unwrap();
+        assert_eq!(l.config.domain.collision, crate::config::Collision::Bgk);
+        // A fresh run's checkpoint text names the (default) collision, which then stays.
+        let fresh = crate::config::parse(old, "t.toml", &[]).unwrap();
+        assert_eq!(fresh.config.domain.collision, crate::config::Collision::Trt);
+        let stored = crate::sim::config_text(&fresh, None).unwrap();
+        assert_eq!(collision_of_older_checkpoints(&stored).unwrap(), stored);
+        let l = crate::config::parse(&stored, "t.toml", &[]).unwrap();
+        assert_eq!(l.config.domain.collision, crate::config::Collision::Trt);
+    }
 }

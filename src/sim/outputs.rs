@@ -214,12 +214,22 @@ pub fn is_output(step: u64, every: u64, last: u64) -> bool {
     step.is_multiple_of(every) || step == last
 }
 
-/// The configuration text a checkpoint stores: the run's `[input]` table as TOML, or after a
+/// The configuration text a checkpoint stores: the run's `[input]` table as TOML with
+/// `domain.collision` named (the default changed from BGK to TRT; checkpoints without it are
+/// older and ran BGK, [`crate::sim::driver::collision_of_older_checkpoints`]), or after a
 /// resume the checkpoint's own text unchanged.
 pub fn config_text(l: &Loaded, ck: Option<&Checkpoint>) -> Result<String> {
     match ck {
         Some(ck) => Ok(ck.config.clone()),
-        None => toml::to_string(&l.table).context("serialising the configuration"),
+        None => {
+            let mut table = l.table.clone();
+            if let Some(domain) = table.get_mut("domain").and_then(|d| d.as_table_mut()) {
+                domain
+                    .entry("collision")
+                    .or_insert_with(|| l.config.domain.collision.name().into());
+            }
+            toml::to_string(&table).context("serialising the configuration")
+        }
     }
 }
 
