@@ -132,7 +132,8 @@ pub fn bench_fluid<S: Storage>(
     fl.keep_step_velocity(true);
     let keeping = ms_per_step(&mut fl);
     fl.keep_step_velocity(false);
-    fl.set_rates(crate::lattice::Rates::trt(1.0, 3.0 / 16.0));
+    fl.set_rates(crate::lattice::Rates::trt(1.0, 3.0 / 16.0))
+        .expect("TRT rates of this fluid's τ");
     let trt = ms_per_step(&mut fl);
     let cells = (size[0] * size[1] * size[2]) as f64;
     let mlups = cells * steps as f64 / dt / 1e6;

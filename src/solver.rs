@@ -168,9 +168,7 @@ impl<S: Storage> FluidSolver for Fluid<S> {
         Fluid::keep_step_velocity(self, on)
     }
     fn set_rates(&mut self, rates: crate::lattice::Rates) -> Result<(), String> {
-        rates.check(self.tau())?;
-        Fluid::set_rates(self, rates);
-        Ok(())
+        Fluid::set_rates(self, rates)
     }
     fn interpolate(
         &self,

@@ -194,18 +194,12 @@ impl<S: Storage> Fluid<S> {
         }
     }
 
-    /// Sets the collision's relaxation rates ([`lattice::Rates`]; BGK at τ by default). Their
-    /// ω⁺ must be this fluid's 1/τ: τ alone sets the viscosity.
-    pub fn set_rates(&mut self, rates: lattice::Rates) {
-        if let Err(e) = rates.check(self.tau) {
-            panic!("{e}");
-        }
+    /// Sets the collision's relaxation rates ([`lattice::Rates`]; BGK at τ by default); an
+    /// error where they do not fit (ω⁺ must be this fluid's 1/τ: τ alone sets the viscosity).
+    pub fn set_rates(&mut self, rates: lattice::Rates) -> Result<(), String> {
+        rates.check(self.tau)?;
         self.rates = rates;
-    }
-
-    /// The collision's relaxation rates.
-    pub fn rates(&self) -> lattice::Rates {
-        self.rates
+        Ok(())
     }
 
     /// Keep (or stop keeping) the velocity of each step in the forced rows, as the collision

@@ -198,7 +198,7 @@ fn trt_poiseuille_slip<S: Storage>(tau: f64, magic: f64, nx: usize, mode: Stream
     let g = 1e-6;
     let nz = 16;
     let mut fl = Fluid::<S>::with_streaming([nx, 2, nz], tau, walls(0.0), mode);
-    fl.set_rates(lattice::Rates::trt(tau, magic));
+    fl.set_rates(lattice::Rates::trt(tau, magic)).unwrap();
     fl.force.set_uniform(Some([g, 0.0, 0.0]));
     let tol = if S::NAME == "f32" { 1e-13 } else { 1e-17 };
     run_to_steady(&mut fl, tol, 400_000);
@@ -255,7 +255,7 @@ fn trt_walls_sit_where_the_magic_parameter_puts_them_at_every_tau() {
 fn local_force_response(tau: f64, rates: lattice::Rates) -> f64 {
     let size = [16, 8, 12];
     let mut fl = Fluid::<f64>::with_streaming(size, tau, walls(0.0), Streaming::Aa);
-    fl.set_rates(rates);
+    fl.set_rates(rates).unwrap();
     let (p, w) = ([7, 3, 5], [0.3, 0.6, 0.45]);
     let cells: Vec<(usize, f64)> = (0..8)
         .map(|k| {

@@ -466,9 +466,7 @@ impl<S: Storage> FluidSolver for DistributedFluid<S> {
         self.local.keep_step_velocity(on)
     }
     fn set_rates(&mut self, rates: crate::lattice::Rates) -> Result<(), String> {
-        rates.check(self.tau)?;
-        self.local.set_rates(rates);
-        Ok(())
+        self.local.set_rates(rates)
     }
     /// The block's own rows and planes, inside its halo: spreading onto them sums each cell
     /// in the serial order ([`ibm::spread_window`]); every rank is given the nodes near it.

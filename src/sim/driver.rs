@@ -487,17 +487,27 @@ pub enum RunLength {
     Duration(f64),
 }
 
+/// A checkpoint's stored configuration text as a table.
+fn stored_table(config: &str) -> Result<toml::Table> {
+    config
+        .parse()
+        .context("the configuration stored in the checkpoint")
+}
+
+/// Section `name` of a stored configuration, created empty where it is missing.
+fn section_mut<'a>(table: &'a mut toml::Table, name: &str) -> Result<&'a mut toml::Table> {
+    table
+        .entry(name)
+        .or_insert_with(|| toml::Value::Table(Default::default()))
+        .as_table_mut()
+        .with_context(|| format!("the stored configuration's `{name}` is not a table"))
+}
+
 /// The checkpoint's configuration with `[run]` ending at `length` instead: whichever of
 /// `steps` and `duration` the run had is replaced, everything else stays as it was.
 pub fn extend_config(config: &str, length: RunLength) -> Result<String> {
-    let mut table: toml::Table = config
-        .parse()
-        .context("the configuration stored in the checkpoint")?;
-    let run = table
-        .entry("run")
-        .or_insert_with(|| toml::Value::Table(Default::default()))
-        .as_table_mut()
-        .context("the stored configuration's `run` is not a table")?;
+    let mut table = stored_table(config)?;
+    let run = section_mut(&mut table, "run")?;
     run.remove("steps");
     run.remove("duration");
     match length {
@@ -517,14 +527,8 @@ pub fn extend_config(config: &str, length: RunLength) -> Result<String> {
 /// default) ran BGK, and go on with it. Runs since then store the collision they use
 /// ([`crate::sim::config_text`]).
 pub fn collision_of_older_checkpoints(config: &str) -> Result<String> {
-    let mut table: toml::Table = config
-        .parse()
-        .context("the configuration stored in the checkpoint")?;
-    let domain = table
-        .entry("domain")
-        .or_insert_with(|| toml::Value::Table(Default::default()))
-        .as_table_mut()
-        .context("the stored configuration's `domain` is not a table")?;
+    let mut table = stored_table(config)?;
+    let domain = section_mut(&mut table, "domain")?;
     if domain.contains_key("collision") {
         return Ok(config.to_string());
     }
