@@ -322,46 +322,19 @@ impl Rates {
     }
 }
 
-/// One BGK collision with Guo forcing of a cell's shifted populations, in place:
-/// f_i ← f_i + ω (f_i^eq − f_i) + S_i, with u = (j + F/2)/ρ the physical velocity
-/// (Guo et al. 2002).
-///
-/// Evaluated per pair of opposite directions (i, ī): f^eq and S split into a part even in c_i
-/// and a part odd in c_i, which halves the arithmetic; the result is the formula of
-/// [`equilibrium_shifted_i`] and [`guo_source_i`] up to rounding.
-#[inline(always)]
-pub fn collide_bgk_guo<T: Num>(f: &mut [T; Q], force: [T; 3], omega: f64) -> [T; 3] {
-    collide_paired::<T, true, false>(
-        f,
-        force,
-        Rates {
-            plus: omega,
-            minus: omega,
-        },
-    )
-}
-
-/// BGK collision without a force (the kernel's variant for force-free cells).
-#[inline(always)]
-pub fn collide_bgk<T: Num>(f: &mut [T; Q], omega: f64) {
-    let _ = collide_paired::<T, false, false>(
-        f,
-        [T::splat(0.0); 3],
-        Rates {
-            plus: omega,
-            minus: omega,
-        },
-    );
-}
-
-/// The collision with Guo forcing at `rates`: [`collide_bgk_guo`] where they are BGK's
-/// (bitwise), else the two-relaxation-time collision
+/// One collision with Guo forcing of a cell's shifted populations, in place. Where `rates`
+/// are BGK's (ω⁻ = ω⁺ = ω), f_i ← f_i + ω (f_i^eq − f_i) + S_i, with u = (j + F/2)/ρ the
+/// physical velocity (Guo et al. 2002); else the two-relaxation-time collision
 ///
 ///   f_i ← f_i − ω⁺ (f_i⁺ − e_i⁺) − ω⁻ (f_i⁻ − e_i⁻) + (1 − ω⁺/2) S_i⁺ + (1 − ω⁻/2) S_i⁻,
 ///
 /// f_i^± = (f_i ± f_ī)/2 and e^±, S^± the parts of the equilibrium and of Guo's source even
 /// and odd in c (Ginzburg et al. 2008; the forcing split as in Seta 2013, Phys. Rev. E 87
-/// 063304). The momentum gains exactly F, as with BGK.
+/// 063304). The momentum gains exactly F either way.
+///
+/// Evaluated per pair of opposite directions (i, ī): f^eq and S split into a part even in c_i
+/// and a part odd in c_i, which halves the arithmetic; the result is the formula of
+/// [`equilibrium_shifted_i`] and [`guo_source_i`] up to rounding.
 #[inline(always)]
 pub fn collide_guo<T: Num>(f: &mut [T; Q], force: [T; 3], rates: Rates) -> [T; 3] {
     // Two instances, so that BGK's arithmetic carries no trace of the second rate.
@@ -542,7 +515,14 @@ mod tests {
                     + guo_source_i(i, &u, &force, uf, omega)
             })
             .collect();
-        collide_bgk_guo(&mut f, force, omega);
+        collide_guo(
+            &mut f,
+            force,
+            Rates {
+                plus: omega,
+                minus: omega,
+            },
+        );
         for i in 0..Q {
             assert!(
                 (f[i] - expect[i]).abs() < 1e-17,
@@ -560,7 +540,7 @@ mod tests {
         f[12] -= 4e-4;
         let (d0, j0) = moments(&f);
         let force = [1e-4, -2e-4, 3e-5];
-        collide_bgk_guo(&mut f, force, 1.0 / 0.8);
+        collide_guo(&mut f, force, Rates::bgk(0.8));
         let (d1, j1) = moments(&f);
         assert!((d1 - d0).abs() < 1e-16);
         for a in 0..3 {
@@ -648,12 +628,12 @@ mod tests {
         assert!(Rates::trt(1.0, 0.25).is_bgk());
         let (mut a, mut b) = (perturbed_state(), perturbed_state());
         collide_guo(&mut a, force, Rates::trt(1.0, 0.25));
-        collide_bgk_guo(&mut b, force, 1.0);
+        collide_guo(&mut b, force, Rates::bgk(1.0));
         assert_eq!(a, b);
         // And the two-rate arithmetic with ω⁻ = ω⁺ agrees with BGK to round-off.
         let t = trt_textbook(&perturbed_state(), force, Rates::bgk(0.8));
         let mut c = perturbed_state();
-        collide_bgk_guo(&mut c, force, 1.0 / 0.8);
+        collide_guo(&mut c, force, Rates::bgk(0.8));
         for i in 0..Q {
             assert!((t[i] - c[i]).abs() < 2e-17, "direction {i}");
         }

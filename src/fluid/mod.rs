@@ -1213,7 +1213,7 @@ fn copy_row<S: Storage>(out: &mut [f64], src: &[S]) {
 }
 
 /// The collision of `nx` cells in place in the direction-major buffer: LANES cells at a time
-/// through the same per-cell formulas as [`lattice::collide_bgk_guo`], then the remainder one
+/// through the same per-cell formulas as [`lattice::collide_guo`], then the remainder one
 /// by one.
 #[inline(always)]
 fn collide_cells<const FORCED: bool>(
