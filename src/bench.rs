@@ -337,10 +337,12 @@ pub fn bench_coupled(
         sys.step()?;
     }
     sys.times = Default::default();
+    sys.fluid.finish();
     let t = Instant::now();
     for _ in 0..steps {
         sys.step()?;
     }
+    sys.fluid.finish();
     let coupled = t.elapsed().as_secs_f64() / steps as f64;
     let times = sys.times;
     // Every rank's phases (ms/step), for the load balance of a distributed run.
@@ -369,10 +371,12 @@ pub fn bench_coupled(
     for _ in 0..3 {
         fluid.step();
     }
+    fluid.finish();
     let t = Instant::now();
     for _ in 0..steps {
         fluid.step();
     }
+    fluid.finish();
     let bare = t.elapsed().as_secs_f64() / steps as f64;
     let cells = fluid.cells() as f64;
     Ok(CoupledBench {

@@ -11,6 +11,9 @@ use crate::ibm::{self, Grid};
 /// What the run loop and the immersed boundary need from the fluid.
 pub trait FluidSolver: Send + Sync {
     fn step(&mut self);
+    /// Waits until the steps asked for have run (a device runs them asynchronously; on the
+    /// host they have when `step` returns). For timing.
+    fn finish(&self) {}
     fn size(&self) -> [usize; 3];
     fn cells(&self) -> usize;
     fn index(&self, x: usize, y: usize, z: usize) -> usize;

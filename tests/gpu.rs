@@ -7,6 +7,7 @@
 use capsflow::config::{KernelKind, Precision};
 use capsflow::fluid::{Fluid, Storage, Streaming, ZBoundary};
 use capsflow::gpu::{GpuDevice, GpuFluid, GpuStorage};
+use capsflow::ibm::{FusedSpread, Grid, SpreadBuffers};
 use capsflow::io::csv::Table;
 use capsflow::sim::coupled::Coupled;
 use capsflow::sim::FluidSolver;
@@ -293,6 +294,88 @@ fn coupled_step_on_the_gpu_transfers_exactly_the_nodal_forces() {
             "momentum {} vs {total}",
             p1[a] - p0[a]
         );
+    }
+}
+
+/// The immersed boundary on the device: the forced rows gathered there from the host's
+/// stencil records and the velocities interpolated there from the same records are the
+/// CPU's bit for bit (fused spreading and interpolation), with the three kernels, walls and a
+/// periodic box, with and without a uniform force, over steps in which the nodes move. The
+/// velocity field read back for an output (which needs the device's force rows) is the
+/// CPU's too.
+#[test]
+fn spreading_and_interpolation_on_the_gpu_are_the_cpus_bit_for_bit() {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+    for (size, periodic_z) in [([20, 18, 16], false), ([17, 12, 10], true)] {
+        for k in [
+            KernelKind::TwoPoint,
+            KernelKind::Peskin3,
+            KernelKind::Peskin4,
+        ] {
+            for uniform in [None, Some([1e-6, -2e-6, 5e-7])] {
+                let b = if periodic_z {
+                    ZBoundary::Periodic
+                } else {
+                    walls(0.01)
+                };
+                let mut c = cpu::<f64>(size, 0.9, b);
+                let mut g = gpu::<f64>(size, 0.9, b);
+                for fl in [&mut c as &mut dyn FluidSolver, &mut g] {
+                    fl.keep_step_velocity(true);
+                    fl.force_field().set_uniform(uniform);
+                }
+                let grid = Grid { size, periodic_z };
+                let nz = size[2] as f64;
+                let mut pos: Vec<[f64; 3]> = (0..300)
+                    .map(|_| {
+                        [
+                            rng.random_range(0.0..size[0] as f64),
+                            rng.random_range(0.0..size[1] as f64),
+                            rng.random_range(3.0..nz - 4.0),
+                        ]
+                    })
+                    .collect();
+                let frc: Vec<[f64; 3]> = (0..pos.len())
+                    .map(|_| std::array::from_fn(|_| rng.random_range(-1e-4..1e-4)))
+                    .collect();
+                let (mut bc, mut bg) = (SpreadBuffers::default(), SpreadBuffers::default());
+                for _ in 0..4 {
+                    FusedSpread::prepare(&mut bc, &grid, k, &pos, &frc, c.force_field());
+                    FluidSolver::step_filling(&mut c, &FusedSpread::view(&bc, &grid, k));
+                    FusedSpread::prepare(&mut bg, &grid, k, &pos, &frc, g.force_field());
+                    FluidSolver::step_filling(&mut g, &FusedSpread::view(&bg, &grid, k));
+                    let mut uc = vec![[0.0; 3]; pos.len()];
+                    let mut ug = vec![[1.0; 3]; pos.len()];
+                    FluidSolver::interpolate(&c, &grid, k, &pos, &mut uc);
+                    FluidSolver::interpolate(&g, &grid, k, &pos, &mut ug);
+                    let what = format!("{k:?}, {size:?}, uniform {uniform:?}");
+                    same(&uc, &ug, &format!("node velocities, {what}"));
+                    assert!(uc.iter().any(|u| u[0] != 0.0), "no flow, {what}");
+                    same(
+                        &FluidSolver::export_populations(&c),
+                        &FluidSolver::export_populations(&g),
+                        &format!("populations, {what}"),
+                    );
+                    let (fc, fg) = (FluidSolver::fields(&c), FluidSolver::fields(&g));
+                    same(&fc.0, &fg.0, &format!("density field, {what}"));
+                    same(&fc.1, &fg.1, &format!("velocity field, {what}"));
+                    for (p, u) in pos.iter_mut().zip(&uc) {
+                        for a in 0..3 {
+                            p[a] += 300.0 * u[a];
+                        }
+                    }
+                }
+                assert_eq!(g.device_spread_steps(), 4, "the device spread");
+            }
+        }
+    }
+}
+
+/// Fails with the first entry where `a` and `b` differ (bitwise, as `==` on the values).
+fn same<T: PartialEq + std::fmt::Debug>(a: &[T], b: &[T], what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}: lengths");
+    if let Some(i) = (0..a.len()).find(|&i| a[i] != b[i]) {
+        panic!("{what}: entry {i} differs: {:?} against {:?}", a[i], b[i]);
     }
 }
 

@@ -19,6 +19,8 @@ pub struct ForceField {
     stale: Vec<bool>,
     stale_rows: Vec<usize>,
     uniform: Option<[f64; 3]>,
+    /// How many times the field was cleared ([`ForceField::generation`]).
+    generation: u64,
 }
 
 impl ForceField {
@@ -33,7 +35,16 @@ impl ForceField {
             stale: vec![false; ny * nz],
             stale_rows: Vec::new(),
             uniform: None,
+            generation: 0,
         }
+    }
+
+    /// A count of the clears so far ([`Self::clear_lazily`], and so [`Self::clear`],
+    /// [`Self::plan_rows`], [`Self::set_uniform`]): a solver that formed the active rows'
+    /// cells elsewhere (on a device) knows from it whether the host's cells were rewritten
+    /// since, or still wait for its copy.
+    pub fn generation(&self) -> u64 {
+        self.generation
     }
 
     /// Adds `f` to the force density of cell `idx` (linear index x + nx (y + ny z)).
@@ -157,6 +168,7 @@ impl ForceField {
     /// streamed the whole field through memory once more. Call `settle` before the cells are
     /// read.
     pub fn clear_lazily(&mut self) {
+        self.generation += 1;
         let on = self.uniform.is_some();
         for &row in &self.touched {
             self.dirty[row] = false;
@@ -241,6 +253,29 @@ pub trait RowForces: Sync {
     /// Adds the force density of lattice row y of plane z to `cells` (its nx cells, which
     /// hold the uniform part).
     fn add_row(&self, y: usize, z: usize, cells: &mut [[f64; 3]]);
+    /// The node stencils behind the rows, for a solver that gathers the rows elsewhere (on a
+    /// device: the `gpu` module) with the same sums; `None` where there are none.
+    fn records(&self) -> Option<SpreadRecords<'_>> {
+        None
+    }
+}
+
+/// The stencils of a step's nodes as [`crate::ibm::FusedSpread`] holds them: bucketed by the
+/// lattice row y + ny z where each stencil starts, one record of 3 W + 4 values per node
+/// (first x cell, the W weights along x, y and z, the force), so that a row's force and a
+/// node's interpolated velocity can be formed from them alone, sum for sum as on the CPU.
+#[derive(Clone, Copy, Debug)]
+pub struct SpreadRecords<'a> {
+    /// Stencil width W.
+    pub width: usize,
+    /// The records, bucket after bucket.
+    pub stencils: &'a [f64],
+    /// Bucket r holds the records `start[r]..start[r + 1]` (one more entry than rows).
+    pub start: &'a [usize],
+    /// The node of each record.
+    pub order: &'a [u32],
+    /// Whether z is periodic (else the walls cut the stencils' start planes).
+    pub periodic_z: bool,
 }
 
 /// Asks the cache for the lines of cells `at` and `at + 1` of a field of 3-vectors (the bytes 0

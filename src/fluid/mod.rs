@@ -36,7 +36,7 @@ pub mod stats;
 pub mod storage;
 
 use crate::lattice::{self, Num, C, CF, OPP, Q, W};
-pub use force::{ForceField, RowForces};
+pub use force::{ForceField, RowForces, SpreadRecords};
 use rayon::prelude::*;
 pub use stats::{FieldStats, RowStats};
 pub use storage::Storage;

@@ -230,3 +230,125 @@ kernel void copy(global const double* a, global double* b) {
     const size_t i = get_global_id(0);
     b[i] = a[i];
 }
+
+// The immersed boundary's spreading, gathered by cell (the CPU's `FusedSpread::add_row`, sum
+// for sum): one work item per cell of the forced rows, row `rows[k]` in slot k. The cell's
+// force is the uniform part (g0, g1, g2) plus, by start plane (z - W + 1 up to z), start row
+// (ascending) and node order, each stencil record of that bucket that covers it. A record
+// (3 W + 4 doubles) holds the stencil's first x cell, its W weights along x, y and z, and the
+// node's force; bucket r (row y + ny z where the stencil starts) holds records
+// start[r] .. start[r + 1] - 1. No atomics: the field is the same on every run.
+kernel void spread_gather(global const double* rec, global const uint* start,
+                          global const int* rows, global double* force, const int nx,
+                          const int ny, const int nz, const int periodic_z, const int w,
+                          const double g0, const double g1, const double g2) {
+    const int x = get_global_id(0);
+    const int k = get_global_id(1);
+    if (x >= nx) return;
+    const int row = rows[k];
+    const int y = row % ny;
+    const int z = row / ny;
+    const int stride = 3 * w + 4;
+    // The start rows whose stencils reach row y, each once, ascending.
+    int starts[4];
+    int n = 0;
+    for (int dy = 0; dy < w; dy++) {
+        const int r = (y + ny * w - dy) % ny;
+        int seen = 0;
+        for (int i = 0; i < n; i++) seen |= starts[i] == r;
+        if (!seen) starts[n++] = r;
+    }
+    for (int i = 1; i < n; i++) {
+        const int v = starts[i];
+        int j = i - 1;
+        while (j >= 0 && starts[j] > v) {
+            starts[j + 1] = starts[j];
+            j--;
+        }
+        starts[j + 1] = v;
+    }
+    double acc0 = g0, acc1 = g1, acc2 = g2;
+    for (int dz = w - 1; dz >= 0; dz--) {
+        const int p = z - dz;
+        int plane;
+        if (p >= 0) {
+            plane = p;
+        } else if (periodic_z) {
+            plane = p + nz;
+        } else {
+            continue;
+        }
+        const int c = (z + nz - plane) % nz;
+        for (int i = 0; i < n; i++) {
+            const int r = starts[i];
+            const size_t bucket = (size_t)r + (size_t)ny * (size_t)plane;
+            const int b = (y + ny - r) % ny;
+            for (uint q = start[bucket]; q < start[bucket + 1]; q++) {
+                global const double* s = rec + (size_t)q * (size_t)stride;
+                int a = x - (int)s[0];
+                if (a < 0) a += nx;
+                if (a < w) {
+                    const double wyz = s[1 + w + b] * s[1 + 2 * w + c];
+                    const double wt = s[1 + a] * wyz;
+                    acc0 += wt * s[1 + 3 * w];
+                    acc1 += wt * s[2 + 3 * w];
+                    acc2 += wt * s[3 + 3 * w];
+                }
+            }
+        }
+    }
+    const size_t o = 3 * ((size_t)k * (size_t)nx + (size_t)x);
+    force[o] = acc0;
+    force[o + 1] = acc1;
+    force[o + 2] = acc2;
+}
+
+// The interpolation of the step velocity to the nodes, from the same records (the nodes have
+// not moved since the spreading): the CPU's `interpolate_rows`, sum for sum,
+// u = sum_c sum_b sum_a (w_a (w_b w_c)) u(a, b, c). One work item per record; its bucket (the
+// stencil's first row and plane) is found by bisection in `start`. The velocity is read from
+// the packed rows of the step (`slot`, `vel`), where every stencil row is forced.
+kernel void interpolate_records(global const double* rec, global const uint* start,
+                                const int buckets, global const int* slot,
+                                global const double* vel, global double* out, const uint n_rec,
+                                const int nx, const int ny, const int nz, const int w) {
+    const uint q = get_global_id(0);
+    if (q >= n_rec) return;
+    int lo = 0, hi = buckets;
+    while (hi - lo > 1) {
+        const int mid = (lo + hi) / 2;
+        if (start[mid] <= q) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    const int y0 = lo % ny;
+    const int z0 = lo / ny;
+    const int stride = 3 * w + 4;
+    global const double* s = rec + (size_t)q * (size_t)stride;
+    const int x0 = (int)s[0];
+    double acc0 = 0.0, acc1 = 0.0, acc2 = 0.0;
+    for (int c = 0; c < w; c++) {
+        int zc = z0 + c;
+        if (zc >= nz) zc -= nz;
+        for (int b = 0; b < w; b++) {
+            int yb = y0 + b;
+            if (yb >= ny) yb -= ny;
+            const double wyz = s[1 + w + b] * s[1 + 2 * w + c];
+            const size_t row = (size_t)slot[yb + ny * zc];
+            for (int a = 0; a < w; a++) {
+                int xa = x0 + a;
+                if (xa >= nx) xa -= nx;
+                const double wt = s[1 + a] * wyz;
+                const size_t v = 3 * (row * (size_t)nx + (size_t)xa);
+                acc0 += wt * vel[v];
+                acc1 += wt * vel[v + 1];
+                acc2 += wt * vel[v + 2];
+            }
+        }
+    }
+    out[3 * (size_t)q] = acc0;
+    out[3 * (size_t)q + 1] = acc1;
+    out[3 * (size_t)q + 2] = acc2;
+}

@@ -4,11 +4,15 @@
 //! **What runs where.** The populations live on the device and never come back during a run
 //! but at output, checkpoint and diagnostic times. Each step the device runs one kernel
 //! (`lb.cl`: D3Q19 BGK with Guo forcing, in place in the AA pattern or on two lattices, the
-//! CPU's collision operation for operation). The immersed boundary stays on the host for now:
-//! the force rows that it wrote are uploaded before the step, and the velocity of those rows
-//! is read back after it, for the interpolation, each packed into one transfer. A fluid-only
-//! run (Couette, Poiseuille with its uniform body force) moves nothing but the wall exchange,
-//! and that only when an output asks for the wall stress.
+//! CPU's collision operation for operation). The spreading's sums and the interpolation run
+//! on the device too (`DeviceSpread`): the host sends the stencil records of its fused
+//! spreading up (80 B per node with the two-point kernel), the device gathers each forced
+//! row from them and interpolates the nodes' velocities from them, and those come back
+//! (24 B per node), all in the CPU's order of sums. Membrane forces, contact and the node
+//! move stay on the host. Without records (a distributed run) the force rows the host wrote
+//! are uploaded and the velocity of those rows is read back, each packed into one transfer.
+//! A fluid-only run (Couette, Poiseuille with its uniform body force) moves nothing but the
+//! wall exchange, and that only when an output asks for the wall stress.
 //!
 //! **Why OpenCL.** One kernel source runs on NVIDIA, AMD and Intel GPUs and, through PoCL, on
 //! the CPU, so the backend is tested where no GPU is (CI installs `pocl-opencl-icd`); the
@@ -30,7 +34,7 @@ use opencl3::device::{Device, CL_DEVICE_TYPE_ALL, CL_DEVICE_TYPE_GPU};
 use opencl3::kernel::{ExecuteKernel, Kernel};
 use opencl3::memory::{Buffer, CL_MEM_READ_ONLY, CL_MEM_READ_WRITE};
 use opencl3::program::Program;
-use opencl3::types::{cl_double, cl_int, CL_BLOCKING};
+use opencl3::types::{cl_double, cl_int, cl_uint, CL_BLOCKING};
 use std::sync::{Arc, Mutex};
 
 /// The kernels' source.
@@ -245,6 +249,37 @@ pub struct GpuFluid<S: GpuStorage> {
     staging: Vec<f64>,
     /// A host copy of the populations for the observables, with the step it was taken at.
     mirror: Mutex<Option<(u64, Fluid<S>)>>,
+    /// The immersed boundary's spreading and interpolation on the device ([`DeviceSpread`]).
+    ib: DeviceSpread,
+}
+
+/// The immersed boundary's spreading and interpolation on the device: the host's stencil
+/// records ([`crate::fluid::SpreadRecords`], 3 W + 4 values per node) go up once per step,
+/// the forced rows are gathered from them on the device (`spread_gather`), and the nodes'
+/// velocities are interpolated there from the same records (`interpolate_records`) and come
+/// back, 24 B per node. The force rows and the step velocity stay on the device.
+struct DeviceSpread {
+    gather: Mutex<Kernel>,
+    interpolate: Mutex<Kernel>,
+    /// The records and their capacity in values.
+    rec: Buffer<f64>,
+    rec_cap: usize,
+    /// The bucket offsets (rows + 1 entries).
+    start: Buffer<u32>,
+    /// The row of each slot, and the slots' rows as last written there.
+    rows: Buffer<i32>,
+    rows_uploaded: Vec<usize>,
+    /// The interpolated velocities, per record, and their capacity in values.
+    out: Buffer<f64>,
+    out_cap: usize,
+    /// After a gathered step: the node of each record and the kernel width, for the
+    /// interpolation of that step.
+    last: Option<(Vec<u32>, usize)>,
+    /// The host force field's [`ForceField::generation`] when the device gathered the rows:
+    /// while it is unchanged the host's active cells are stale and the device holds them.
+    gathered_at: Option<u64>,
+    /// Steps whose forced rows were gathered on the device.
+    steps: u64,
 }
 
 /// A fluid on the GPU with storage `S`, as a [`FluidSolver`].
@@ -286,6 +321,24 @@ impl<S: GpuStorage> GpuFluid<S> {
         let cells = nx * ny * nz;
         let program = dev.program(S::OPTIONS)?;
         let kernel = Kernel::create(&program, "lb_step").map_err(|e| e.to_string())?;
+        let ib = DeviceSpread {
+            gather: Mutex::new(
+                Kernel::create(&program, "spread_gather").map_err(|e| e.to_string())?,
+            ),
+            interpolate: Mutex::new(
+                Kernel::create(&program, "interpolate_records").map_err(|e| e.to_string())?,
+            ),
+            rec: dev.buffer::<f64>(1, true)?,
+            rec_cap: 1,
+            start: dev.buffer::<u32>(ny * nz + 1, true)?,
+            rows: dev.buffer::<i32>(ny * nz, true)?,
+            rows_uploaded: Vec::new(),
+            out: dev.buffer::<f64>(1, false)?,
+            out_cap: 1,
+            last: None,
+            gathered_at: None,
+            steps: 0,
+        };
         let f = dev.buffer::<S>(Q * cells, false)?;
         let g = match streaming {
             Streaming::TwoLattice => dev.buffer::<S>(Q * cells, false)?,
@@ -320,6 +373,7 @@ impl<S: GpuStorage> GpuFluid<S> {
             row_slot: vec![-1; ny * nz],
             staging: Vec::new(),
             mirror: Mutex::new(None),
+            ib,
         };
         fl.try_init(|h| h.init_rest())?;
         Ok(fl)
@@ -328,6 +382,12 @@ impl<S: GpuStorage> GpuFluid<S> {
     /// The name of the device it runs on.
     pub fn device_name(&self) -> &str {
         self.dev.name()
+    }
+
+    /// How many steps so far spread the immersed boundary's forces on the device (the others
+    /// took the force rows from the host).
+    pub fn device_spread_steps(&self) -> u64 {
+        self.ib.steps
     }
 
     /// Waits until every step asked for has run on the device (for timing).
@@ -365,6 +425,7 @@ impl<S: GpuStorage> GpuFluid<S> {
         self.dev.write(&mut self.f, 0, &vals)?;
         self.steps = steps;
         self.swapped = false;
+        self.ib.last = None;
         *self.mirror.lock().unwrap() = None;
         Ok(())
     }
@@ -397,6 +458,18 @@ impl<S: GpuStorage> GpuFluid<S> {
             h.set_populations_in_layout(&bytes, self.steps, self.swapped)
                 .expect("the device holds the lattice's populations");
             h.force = self.force.clone();
+            if self.device_holds_force() {
+                let nx = self.size[0];
+                let packed = Self::fail(self.download_force_rows());
+                for (k, &r) in self.slots.iter().enumerate() {
+                    for (c, p) in h.force.f[r * nx..(r + 1) * nx]
+                        .iter_mut()
+                        .zip(packed[3 * nx * k..].chunks_exact(3))
+                    {
+                        *c = [p[0], p[1], p[2]];
+                    }
+                }
+            }
             *m = Some((self.steps, h));
         }
         f(&m.as_ref().unwrap().1)
@@ -405,11 +478,33 @@ impl<S: GpuStorage> GpuFluid<S> {
     /// Uploads the force field where the device's copy differs: nothing when it is unchanged
     /// and uniform; else the slot of every row and the forced rows packed in one transfer.
     fn upload_force(&mut self) -> Result<(), String> {
+        if self.device_holds_force() {
+            // the last step's rows, gathered on the device, and not rewritten on the host
+            return Ok(());
+        }
         let uniform_only = self.force.is_uniform_only();
         if uniform_only && self.uploaded_uniform == Some(self.force.uniform()) {
             return Ok(());
         }
         let nx = self.size[0];
+        self.plan_slots()?;
+        let cells = self.force.cells();
+        self.staging.clear();
+        for &r in &self.slots {
+            self.staging.extend(
+                cells[r * nx..(r + 1) * nx]
+                    .iter()
+                    .flat_map(|c| c.iter().copied()),
+            );
+        }
+        self.dev.write(&mut self.force_buf, 0, &self.staging)?;
+        self.uploaded_uniform = uniform_only.then(|| self.force.uniform());
+        Ok(())
+    }
+
+    /// Gives every active row of the host's force field a slot (in row order) and uploads the
+    /// slot map where it changed.
+    fn plan_slots(&mut self) -> Result<(), String> {
         self.slots.clear();
         let mut changed = false;
         for (r, s) in self.row_slot.iter_mut().enumerate() {
@@ -425,22 +520,137 @@ impl<S: GpuStorage> GpuFluid<S> {
         if changed {
             self.dev.write(&mut self.slot_buf, 0, &self.row_slot)?;
         }
-        let cells = self.force.cells();
-        self.staging.clear();
-        for &r in &self.slots {
-            self.staging.extend(
-                cells[r * nx..(r + 1) * nx]
-                    .iter()
-                    .flat_map(|c| c.iter().copied()),
-            );
+        Ok(())
+    }
+
+    /// Whether the device's force rows were gathered there and the host's field has not been
+    /// cleared since (its active cells are then stale).
+    fn device_holds_force(&self) -> bool {
+        self.ib.gathered_at == Some(self.force.generation())
+    }
+
+    /// The forced rows as the device holds them, packed in slot order.
+    fn download_force_rows(&self) -> Result<Vec<f64>, String> {
+        let mut packed = vec![0.0; 3 * self.size[0] * self.slots.len()];
+        self.dev.read(&self.force_buf, 0, &mut packed)?;
+        Ok(packed)
+    }
+
+    /// One step whose forced rows are gathered on the device from the stencil records `r`
+    /// (the rows the host marked active with [`ForceField::plan_rows`]).
+    fn try_step_gathered(&mut self, r: crate::fluid::SpreadRecords<'_>) -> Result<(), String> {
+        let [nx, ny, nz] = self.size;
+        self.plan_slots()?;
+        if self.ib.rows_uploaded != self.slots {
+            let rows: Vec<i32> = self.slots.iter().map(|&r| r as i32).collect();
+            self.dev.write(&mut self.ib.rows, 0, &rows)?;
+            self.ib.rows_uploaded.clone_from(&self.slots);
         }
-        self.dev.write(&mut self.force_buf, 0, &self.staging)?;
-        self.uploaded_uniform = uniform_only.then(|| self.force.uniform());
+        let n_rec = r.order.len();
+        let start: Vec<u32> = r
+            .start
+            .iter()
+            .map(|&v| u32::try_from(v).expect("fewer than 2³² nodes"))
+            .collect();
+        self.dev.write(&mut self.ib.start, 0, &start)?;
+        if r.stencils.len() > self.ib.rec_cap {
+            self.ib.rec_cap = r.stencils.len().next_power_of_two();
+            self.ib.rec = self.dev.buffer::<f64>(self.ib.rec_cap, true)?;
+        }
+        if 3 * n_rec > self.ib.out_cap {
+            self.ib.out_cap = (3 * n_rec).next_power_of_two();
+            self.ib.out = self.dev.buffer::<f64>(self.ib.out_cap, false)?;
+        }
+        self.dev.write(&mut self.ib.rec, 0, r.stencils)?;
+        if !self.slots.is_empty() {
+            let g = self.force.uniform().unwrap_or([0.0; 3]);
+            let (nxi, nyi, nzi) = (nx as cl_int, ny as cl_int, nz as cl_int);
+            let (pz, w) = (r.periodic_z as cl_int, r.width as cl_int);
+            let kernel = self.ib.gather.lock().unwrap();
+            // SAFETY: the arguments are the kernel's, in order, with its types; the global
+            // range [nx, slots] indexes the packed force rows, and the records and bucket
+            // offsets were written above.
+            unsafe {
+                ExecuteKernel::new(&kernel)
+                    .set_arg(&self.ib.rec)
+                    .set_arg(&self.ib.start)
+                    .set_arg(&self.ib.rows)
+                    .set_arg(&self.force_buf)
+                    .set_arg(&nxi)
+                    .set_arg(&nyi)
+                    .set_arg(&nzi)
+                    .set_arg(&pz)
+                    .set_arg(&w)
+                    .set_arg(&g[0])
+                    .set_arg(&g[1])
+                    .set_arg(&g[2])
+                    .set_global_work_sizes(&[nx, self.slots.len()])
+                    .enqueue_nd_range(&self.dev.queue)
+                    .map_err(|e| format!("the spreading kernel on `{}`: {e}", self.dev.name))?;
+            }
+        }
+        self.uploaded_uniform = None;
+        self.ib.gathered_at = Some(self.force.generation());
+        self.run_step(false)?;
+        self.ib.last = Some((r.order.to_vec(), r.width));
+        self.ib.steps += 1;
+        Ok(())
+    }
+
+    /// The interpolation of the last gathered step on the device (module docs), into `out`.
+    fn try_interpolate_on_device(
+        &self,
+        order: &[u32],
+        width: usize,
+        out: &mut [[f64; 3]],
+    ) -> Result<(), String> {
+        let [nx, ny, nz] = self.size;
+        let n_rec = order.len();
+        if n_rec == 0 {
+            return Ok(());
+        }
+        {
+            let (nxi, nyi, nzi) = (nx as cl_int, ny as cl_int, nz as cl_int);
+            let (buckets, w, n) = ((ny * nz) as cl_int, width as cl_int, n_rec as cl_uint);
+            let kernel = self.ib.interpolate.lock().unwrap();
+            // SAFETY: the arguments are the kernel's, in order, with its types; the records,
+            // bucket offsets and slot map are those of the step just taken, and `out` holds
+            // 3 values per record.
+            unsafe {
+                ExecuteKernel::new(&kernel)
+                    .set_arg(&self.ib.rec)
+                    .set_arg(&self.ib.start)
+                    .set_arg(&buckets)
+                    .set_arg(&self.slot_buf)
+                    .set_arg(&self.vel_buf)
+                    .set_arg(&self.ib.out)
+                    .set_arg(&n)
+                    .set_arg(&nxi)
+                    .set_arg(&nyi)
+                    .set_arg(&nzi)
+                    .set_arg(&w)
+                    .set_global_work_size(n_rec)
+                    .enqueue_nd_range(&self.dev.queue)
+                    .map_err(|e| format!("the interpolation kernel on `{}`: {e}", self.dev.name))?;
+            }
+        }
+        let mut u = vec![0.0; 3 * n_rec];
+        self.dev.read(&self.ib.out, 0, &mut u)?;
+        for (&node, v) in order.iter().zip(u.chunks_exact(3)) {
+            out[node as usize] = [v[0], v[1], v[2]];
+        }
         Ok(())
     }
 
     fn try_step(&mut self) -> Result<(), String> {
         self.upload_force()?;
+        self.run_step(true)
+    }
+
+    /// The fluid kernel of one step on the force rows the device holds; `download_velocity`:
+    /// read the forced rows' step velocity back for the host's interpolation (when kept).
+    fn run_step(&mut self, download_velocity: bool) -> Result<(), String> {
+        self.ib.last = None;
         let [nx, ny, nz] = self.size;
         let (wb, ub, wt, ut) = match self.boundary {
             ZBoundary::Walls { bottom, top } => (1, bottom, 1, top),
@@ -495,7 +705,7 @@ impl<S: GpuStorage> GpuFluid<S> {
             Streaming::Aa => self.swapped = !self.swapped,
         }
         self.steps += 1;
-        if !self.step_u.is_empty() && !self.slots.is_empty() {
+        if download_velocity && !self.step_u.is_empty() && !self.slots.is_empty() {
             // The velocity of the forced rows, for the interpolation: one packed read.
             self.staging.resize(3 * nx * self.slots.len(), 0.0);
             self.dev.read(&self.vel_buf, 0, &mut self.staging)?;
@@ -562,6 +772,9 @@ impl<S: GpuStorage> FluidSolver for GpuFluid<S> {
     fn step(&mut self) {
         Self::fail(self.try_step())
     }
+    fn finish(&self) {
+        Self::fail(GpuFluid::finish(self))
+    }
     fn size(&self) -> [usize; 3] {
         self.size
     }
@@ -627,6 +840,19 @@ impl<S: GpuStorage> FluidSolver for GpuFluid<S> {
         self.rates = rates;
         Ok(())
     }
+    fn step_filling(&mut self, src: &dyn crate::fluid::RowForces) {
+        match src.records() {
+            // (a stencil wider than the box would cover a cell twice: the host sums that)
+            Some(r) if self.size[0] >= r.width && !self.step_u.is_empty() => {
+                Self::fail(self.try_step_gathered(r))
+            }
+            _ => {
+                let ny = self.size[1];
+                self.force.fill_active_rows(ny, src);
+                self.step();
+            }
+        }
+    }
     fn keep_step_velocity(&mut self, on: bool) {
         self.step_u = if on {
             vec![[0.0; 3]; self.cells_()]
@@ -641,6 +867,11 @@ impl<S: GpuStorage> FluidSolver for GpuFluid<S> {
         positions: &[[f64; 3]],
         out: &mut [[f64; 3]],
     ) {
+        if let Some((order, width)) = &self.ib.last {
+            if order.len() == positions.len() && *width == k.width() {
+                return Self::fail(self.try_interpolate_on_device(order, *width, out));
+            }
+        }
         let nx = self.size[0];
         let u = &self.step_u;
         ibm::interpolate_rows(

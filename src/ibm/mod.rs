@@ -470,6 +470,7 @@ pub struct FusedSpread<'a> {
     kernel: KernelKind,
     stencils: &'a [f64],
     start: &'a [usize],
+    order: &'a [u32],
 }
 
 impl<'a> FusedSpread<'a> {
@@ -584,6 +585,7 @@ impl<'a> FusedSpread<'a> {
             kernel: k,
             stencils: &buf.stencils,
             start: &buf.start,
+            order: &buf.order,
         }
     }
 
@@ -647,6 +649,15 @@ impl crate::fluid::RowForces for FusedSpread<'_> {
             KernelKind::Peskin3 => self.add_row_k::<3>(y, z, cells),
             KernelKind::Peskin4 => self.add_row_k::<4>(y, z, cells),
         }
+    }
+    fn records(&self) -> Option<crate::fluid::SpreadRecords<'_>> {
+        Some(crate::fluid::SpreadRecords {
+            width: self.kernel.width(),
+            stencils: self.stencils,
+            start: self.start,
+            order: self.order,
+            periodic_z: self.grid.periodic_z,
+        })
     }
 }
 

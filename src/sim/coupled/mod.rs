@@ -238,6 +238,8 @@ impl Coupled {
         b.spread(s);
         let t3 = Instant::now();
         b.fluid(s);
+        // (a device's step is asynchronous: wait for it, so that its time counts here)
+        s.fluid.finish();
         let t4 = Instant::now();
         let exchange_back = b.interpolate(s);
         b.move_nodes(s);
