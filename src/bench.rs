@@ -321,6 +321,11 @@ pub struct CoupledBench {
     /// Each rank's membrane, contact, spread, fluid, interpolate+move and exchange ms/step and
     /// ghost nodes received per step.
     pub per_rank: Vec<Vec<f64>>,
+    /// The steps of the configuration's whole run (`run.duration` or `run.steps`), and the
+    /// wall time it would take at the measured coupled step, in hours (what a device's
+    /// budget is checked against: the Ca = 1 capsule of 20 t* at 128³, say).
+    pub run_steps: u64,
+    pub run_hours: f64,
 }
 
 /// Times `steps` coupled steps of the configuration, then `steps` bare fluid steps (no force
@@ -403,6 +408,8 @@ pub fn bench_coupled(
         ghost_nodes: ghosts,
         migrated,
         per_rank,
+        run_steps: d.steps,
+        run_hours: d.steps as f64 * coupled / 3600.0,
     })
 }
 
@@ -490,10 +497,17 @@ impl std::fmt::Display for CoupledBench {
             "{}: {}x{}x{}, {} capsules ({} nodes), {} ranks x {} threads\n\
              coupled {:.2} ms/step ({:.1} MLUPS), bare fluid {:.2} ms/step ({:.1} MLUPS): ratio {:.2}\n\
              per step: membrane forces {:.2} ms, contact {:.2} ms, spread {:.2} ms, fluid {:.2} ms, \
-             interpolate+move {:.2} ms",
+             interpolate+move {:.2} ms\n\
+             the configuration's run: {} steps, about {} at this step",
             r.config, r.size[0], r.size[1], r.size[2], r.capsules, r.nodes, r.ranks, r.threads,
             r.coupled_ms_per_step, r.coupled_mlups, r.fluid_ms_per_step, r.fluid_mlups, r.ratio,
             r.membrane_forces_ms, r.contact_ms, r.spread_ms, r.fluid_in_coupled_ms, r.interpolate_ms,
+            r.run_steps,
+            if r.run_hours >= 1.0 {
+                format!("{:.1} h", r.run_hours)
+            } else {
+                format!("{:.1} min", r.run_hours * 60.0)
+            },
         )?;
         if let Some(g) = r.ghost_nodes {
             write!(
