@@ -264,17 +264,18 @@ struct DeviceSpread {
     /// The records and their capacity in values.
     rec: Buffer<f64>,
     rec_cap: usize,
-    /// The bucket offsets (rows + 1 entries).
+    /// The bucket offsets (rows + 1 entries), and their host staging.
     start: Buffer<u32>,
-    /// The row of each slot, and the slots' rows as last written there.
+    start_staging: Vec<u32>,
+    /// The row of each slot (the inverse of `slot_buf`, written with it).
     rows: Buffer<i32>,
-    rows_uploaded: Vec<usize>,
     /// The interpolated velocities, per record, and their capacity in values.
     out: Buffer<f64>,
     out_cap: usize,
-    /// After a gathered step: the node of each record and the kernel width, for the
-    /// interpolation of that step.
-    last: Option<(Vec<u32>, usize)>,
+    /// The node of each record of the last gathered step, and that step's kernel width
+    /// (`None` after any other step: then there is nothing to interpolate on the device).
+    order: Vec<u32>,
+    width: Option<usize>,
     /// The host force field's [`ForceField::generation`] when the device gathered the rows:
     /// while it is unchanged the host's active cells are stale and the device holds them.
     gathered_at: Option<u64>,
@@ -331,11 +332,12 @@ impl<S: GpuStorage> GpuFluid<S> {
             rec: dev.buffer::<f64>(1, true)?,
             rec_cap: 1,
             start: dev.buffer::<u32>(ny * nz + 1, true)?,
+            start_staging: Vec::new(),
             rows: dev.buffer::<i32>(ny * nz, true)?,
-            rows_uploaded: Vec::new(),
             out: dev.buffer::<f64>(1, false)?,
             out_cap: 1,
-            last: None,
+            order: Vec::new(),
+            width: None,
             gathered_at: None,
             steps: 0,
         };
@@ -425,7 +427,7 @@ impl<S: GpuStorage> GpuFluid<S> {
         self.dev.write(&mut self.f, 0, &vals)?;
         self.steps = steps;
         self.swapped = false;
-        self.ib.last = None;
+        self.ib.width = None;
         *self.mirror.lock().unwrap() = None;
         Ok(())
     }
@@ -503,7 +505,7 @@ impl<S: GpuStorage> GpuFluid<S> {
     }
 
     /// Gives every active row of the host's force field a slot (in row order) and uploads the
-    /// slot map where it changed.
+    /// slot map, and its inverse for the spreading kernel, where it changed.
     fn plan_slots(&mut self) -> Result<(), String> {
         self.slots.clear();
         let mut changed = false;
@@ -519,6 +521,8 @@ impl<S: GpuStorage> GpuFluid<S> {
         }
         if changed {
             self.dev.write(&mut self.slot_buf, 0, &self.row_slot)?;
+            let rows: Vec<i32> = self.slots.iter().map(|&r| r as i32).collect();
+            self.dev.write(&mut self.ib.rows, 0, &rows)?;
         }
         Ok(())
     }
@@ -541,18 +545,15 @@ impl<S: GpuStorage> GpuFluid<S> {
     fn try_step_gathered(&mut self, r: crate::fluid::SpreadRecords<'_>) -> Result<(), String> {
         let [nx, ny, nz] = self.size;
         self.plan_slots()?;
-        if self.ib.rows_uploaded != self.slots {
-            let rows: Vec<i32> = self.slots.iter().map(|&r| r as i32).collect();
-            self.dev.write(&mut self.ib.rows, 0, &rows)?;
-            self.ib.rows_uploaded.clone_from(&self.slots);
-        }
         let n_rec = r.order.len();
-        let start: Vec<u32> = r
-            .start
-            .iter()
-            .map(|&v| u32::try_from(v).expect("fewer than 2³² nodes"))
-            .collect();
-        self.dev.write(&mut self.ib.start, 0, &start)?;
+        self.ib.start_staging.clear();
+        self.ib.start_staging.extend(
+            r.start
+                .iter()
+                .map(|&v| u32::try_from(v).expect("fewer than 2³² nodes")),
+        );
+        self.dev
+            .write(&mut self.ib.start, 0, &self.ib.start_staging)?;
         if r.stencils.len() > self.ib.rec_cap {
             self.ib.rec_cap = r.stencils.len().next_power_of_two();
             self.ib.rec = self.dev.buffer::<f64>(self.ib.rec_cap, true)?;
@@ -592,19 +593,17 @@ impl<S: GpuStorage> GpuFluid<S> {
         self.uploaded_uniform = None;
         self.ib.gathered_at = Some(self.force.generation());
         self.run_step(false)?;
-        self.ib.last = Some((r.order.to_vec(), r.width));
+        self.ib.order.clear();
+        self.ib.order.extend_from_slice(r.order);
+        self.ib.width = Some(r.width);
         self.ib.steps += 1;
         Ok(())
     }
 
     /// The interpolation of the last gathered step on the device (module docs), into `out`.
-    fn try_interpolate_on_device(
-        &self,
-        order: &[u32],
-        width: usize,
-        out: &mut [[f64; 3]],
-    ) -> Result<(), String> {
+    fn try_interpolate_on_device(&self, width: usize, out: &mut [[f64; 3]]) -> Result<(), String> {
         let [nx, ny, nz] = self.size;
+        let order = &self.ib.order;
         let n_rec = order.len();
         if n_rec == 0 {
             return Ok(());
@@ -650,7 +649,7 @@ impl<S: GpuStorage> GpuFluid<S> {
     /// The fluid kernel of one step on the force rows the device holds; `download_velocity`:
     /// read the forced rows' step velocity back for the host's interpolation (when kept).
     fn run_step(&mut self, download_velocity: bool) -> Result<(), String> {
-        self.ib.last = None;
+        self.ib.width = None;
         let [nx, ny, nz] = self.size;
         let (wb, ub, wt, ut) = match self.boundary {
             ZBoundary::Walls { bottom, top } => (1, bottom, 1, top),
@@ -867,10 +866,17 @@ impl<S: GpuStorage> FluidSolver for GpuFluid<S> {
         positions: &[[f64; 3]],
         out: &mut [[f64; 3]],
     ) {
-        if let Some((order, width)) = &self.ib.last {
-            if order.len() == positions.len() && *width == k.width() {
-                return Self::fail(self.try_interpolate_on_device(order, *width, out));
-            }
+        if let Some(width) = self.ib.width {
+            // The step velocity stayed on the device: only the nodes just spread can be read.
+            assert!(
+                self.ib.order.len() == positions.len() && width == k.width(),
+                "GPU fluid: after a step spread on the device, interpolate the {} nodes spread \
+                 with the {width}-point kernel (asked: {} nodes, {}-point)",
+                self.ib.order.len(),
+                positions.len(),
+                k.width()
+            );
+            return Self::fail(self.try_interpolate_on_device(width, out));
         }
         let nx = self.size[0];
         let u = &self.step_u;
