@@ -343,10 +343,11 @@ pub struct Ibm {
     #[serde(default)]
     pub viscous_move: ViscousMoveKind,
     /// Factor on the self-mobility Σ_x Δ(x_i − x)²/ρ₀ of `viscous_move = "self_mobility"`
-    /// (> 0). A larger factor damps a stiffer spring and the face-to-face mode of the viscous
-    /// tension (measured on the quick capsule: 4 holds E_M/k_S = 72 for 15 t*, 16 holds 288 for
-    /// 20 t* at Ca = 0.2; at Ca = 1, Bq = 50 16 stops at 9.3 t*, 64 runs the 20 t*); the capsule
-    /// changes by < 0.5 % from 16 to 32 and by about 1 % from 16 to 64 (docs/validation.md §2–§4).
+    /// (> 0; default 1, the kernel's own one-step self-mobility). The move's slip grows with
+    /// it and biases the answer: with the two-step mean, μ_r at φ = 0.4 moves by 0.3 % per
+    /// doubling from 1 to 4 and by 1.1 % from 16 to 64, D̄ of one capsule by 0.27 % from 1 to
+    /// 4 (docs/validation.md §7). Without the two-step mean a larger factor (64, the default
+    /// before 2026-12-22) was needed to slow the face mode (§4, §6).
     #[serde(default = "default_self_mobility_scale")]
     pub self_mobility_scale: f64,
     /// Most conjugate-gradient iterations of the semi-implicit move per step (≥ 1).
@@ -357,6 +358,15 @@ pub struct Ibm {
     /// M⁻¹ u Δt − (1 − a) φ_v).
     #[serde(default = "default_self_mobility_tolerance")]
     pub self_mobility_tolerance: f64,
+    /// Whether the semi-implicit move reads the mean of the velocities interpolated at this
+    /// step and the one before, ½ (uⁿ + uⁿ⁻¹) (`true`, the default), instead of this step's
+    /// (`false`, the scheme before 2026-12-22). The lagged drag of the stiff membrane modes
+    /// otherwise feeds the lattice's mode that flips sign every step, which grows into the
+    /// face mode of dense suspensions ([`crate::membrane::Capsules::two_step_mean`],
+    /// docs/validation.md §7). Only runs with membrane viscosity and `viscous_move =
+    /// "self_mobility"` are affected.
+    #[serde(default = "default_true")]
+    pub two_step_mean: bool,
     /// Correct every node move so that each capsule keeps its reference volume to second
     /// order (off by default; [`crate::membrane::self_mobility::constrain_volume`]): the
     /// immersed boundary leaks volume from squeezed capsules, which the penalty k_V only
@@ -384,6 +394,7 @@ impl Default for Ibm {
             self_mobility_scale: DEFAULT_SELF_MOBILITY_SCALE,
             self_mobility_iterations: DEFAULT_SELF_MOBILITY_ITERATIONS,
             self_mobility_tolerance: DEFAULT_SELF_MOBILITY_TOLERANCE,
+            two_step_mean: true,
             volume_constraint: false,
             fused_spreading: true,
         }
@@ -400,6 +411,7 @@ impl Ibm {
                 scale: self.self_mobility_scale,
                 iterations: self.self_mobility_iterations,
                 tolerance: self.self_mobility_tolerance,
+                two_step_mean: self.two_step_mean,
             },
         }
     }
@@ -415,7 +427,7 @@ pub enum ViscousMoveKind {
 }
 
 /// Default `ibm.self_mobility_scale`.
-pub const DEFAULT_SELF_MOBILITY_SCALE: f64 = 64.0;
+pub const DEFAULT_SELF_MOBILITY_SCALE: f64 = 1.0;
 fn default_self_mobility_scale() -> f64 {
     DEFAULT_SELF_MOBILITY_SCALE
 }

@@ -137,6 +137,9 @@ pub struct CapsuleDerived {
     pub maxwell_cap: f64,
     /// The self-mobility scale of the semi-implicit move, or `None` with the explicit move.
     pub self_mobility_scale: Option<f64>,
+    /// Whether the semi-implicit move reads the two-step mean of the interpolated velocity
+    /// (`ibm.two_step_mean`; false with the explicit move).
+    pub two_step_mean: bool,
     pub t_m: f64,
     /// t_M γ̇: the Maxwell branch is a converged dashpot for t_M γ̇ ≲ 0.1.
     pub t_m_shear: f64,
@@ -184,6 +187,7 @@ impl Derived {
                 maxwell_modulus: ratio,
                 maxwell_cap,
                 self_mobility_scale: implicit.then_some(c.ibm.self_mobility_scale),
+                two_step_mean: implicit && c.ibm.two_step_mean,
                 t_m: if e_m > 0.0 { mu_m / e_m } else { 0.0 },
                 t_m_shear: if e_m > 0.0 { mu_m / e_m * g } else { 0.0 },
                 k_v: cap.volume_modulus * k_s / cap.radius,

@@ -344,6 +344,7 @@ fn checkpoint() -> Checkpoint {
         maxwell: vec![0.25; 12],
         slip: vec![[1e-4, 0.0, -2e-4], [0.0; 3]],
         hinges: vec![0.5, -0.125],
+        last_interpolated: vec![[1e-3, -2e-3, 0.0], [0.0; 3]],
     }
 }
 

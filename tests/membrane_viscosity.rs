@@ -43,9 +43,10 @@ fn steady(s: &serde_json::Value, key: &str) -> f64 {
 }
 
 /// Where the explicit step is stable (E_M/k_S = 18, the explicit move's automatic spring here)
-/// the semi-implicit move at its default scale 64 gives the same capsule: D and θ of the last
-/// fifth of 4 t* within 1 % (measured 0.53 % and 0.02 %; 0.1 % and 0.02 % at scale 16 over
-/// 16 t*: the slip the move allows, m·|Δφ_v| per step, grows with the scale).
+/// the semi-implicit move at its default scale 1 with the two-step mean gives the same capsule:
+/// D and θ of the last fifth of 4 t* within 1 % (measured 0.53 % and 0.02 % at scale 64 without
+/// the mean, 0.1 % and 0.02 % at scale 16 over 16 t*: the slip the move allows, m·|Δφ_v| per
+/// step, grows with the scale).
 #[test]
 fn self_mobility_matches_explicit_where_both_are_stable() {
     let dir = tmpdir("visc", "agree");
@@ -253,6 +254,7 @@ fn viscous_membrane_at_rest_roughness_table() {
                     scale,
                     iterations,
                     tolerance: capsflow::membrane::self_mobility::TOLERANCE,
+                    two_step_mean: true,
                 }
             };
             let mut c = at_rest::Case::quick(spring, mv);

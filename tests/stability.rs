@@ -494,42 +494,76 @@ fn a_face_alternating_viscous_tension_is_diagnosed_as_the_face_mode() {
     for part in [
         "face-mode ratio r = ",
         "face-scale mode",
-        "ibm.self_mobility_scale (now 64",
+        "ibm.self_mobility_scale (now 1)",
     ] {
         assert!(d.contains(part), "missing {part:?} in: {d}");
     }
 }
 
-/// The dense Bq = 50 suspension at Ca = 1 with a small self-mobility scale fails by the face
-/// mode (after 1650 steps, 0.55 t*, on 2026-12-21): the density stop's message carries the
-/// diagnosis, and so does `diagnostic.json`. About a minute on two quiet cores.
+/// The face mode of dense viscous suspensions and its cure, in the default suite: the dense
+/// Bq = 50 box (`examples/dense_small.toml`, 85 capsules at φ = 0.4, Ca = 1) with the small
+/// self-mobility scale 4, where the mode grows fastest (it e-folds in about 0.1/m steps, m the
+/// self-mobility). With the one-step velocity (`ibm.two_step_mean = false`, the scheme before
+/// 2026-12-22) the run stops by the mode at step 450 (measured): the density or Mach stop's
+/// message carries the diagnosis, naming the two-step mean, and so does `diagnostic.json`.
+/// With the two-step mean (the default) the same run goes on to its 750 steps with the
+/// membranes apart and the two relative viscosities agreeing (measured: it runs 1 t*, 3000
+/// steps, with μ_r 3.445 from the stresslets and 3.456 from the walls). About a minute on
+/// two cores.
 #[test]
-#[ignore]
-fn dense_viscous_suspension_failing_by_the_face_mode_says_so() {
+fn dense_viscous_suspension_face_mode_comes_with_the_one_step_velocity_and_not_with_the_two_step_mean(
+) {
+    let config = |mean: bool| {
+        let c = include_str!("../examples/dense_small.toml")
+            .replace("capillary = 0.2", "capillary = 1.0")
+            .replace("boussinesq = 0.0", "boussinesq = 50.0")
+            .replace(
+                "kernel = \"two_point\"",
+                &format!(
+                    "kernel = \"two_point\"\nself_mobility_scale = 4.0\ntwo_step_mean = {mean}"
+                ),
+            )
+            .replace("duration = 4.0", "duration = 0.25")
+            .replace("vtk_every = 1.0", "vtk_every = 0.0");
+        assert!(c.contains("two_step_mean") && c.contains("boussinesq = 50.0"));
+        c
+    };
     let dir = tmp("face_mode");
-    let config = include_str!("../examples/dense_small.toml")
-        .replace("capillary = 0.2", "capillary = 1.0")
-        .replace("boussinesq = 0.0", "boussinesq = 50.0")
-        .replace(
-            "kernel = \"two_point\"",
-            "kernel = \"two_point\"\nself_mobility_scale = 16.0",
-        )
-        .replace("duration = 4.0", "duration = 1.0");
-    assert!(config.contains("self_mobility_scale = 16.0") && config.contains("boussinesq = 50.0"));
-    let o = run(&config, &dir);
+    let o = run(&config(false), &dir);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{err}");
     for p in [
         "unstable at step",
         "face-mode ratio r = ",
         "face-scale mode",
-        "(now 16",
+        "ibm.two_step_mean = true",
+        "(now 4",
     ] {
         assert!(err.contains(p), "missing {p:?} in {err}");
     }
     let j = diagnostic(&dir);
     let d = j["instability"]["diagnosis"].as_str().unwrap();
     assert!(d.contains("face-scale mode"), "{d}");
+
+    let dir = tmp("face_mode_mean");
+    let o = run(&config(true), &dir);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rows = csv_rows(&dir.join("out/suspension.csv"));
+    let text = std::fs::read_to_string(dir.join("out/suspension.csv")).unwrap();
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let last = rows.last().unwrap();
+    assert_eq!(last[col("step")], 750.0);
+    let gap = rows
+        .iter()
+        .map(|r| r[col("min_gap")])
+        .fold(f64::INFINITY, f64::min);
+    assert!(gap > 0.8, "membranes came within {gap}");
+    let (a, b) = (last[col("mu_r_stresslet")], last[col("mu_r_wall")]);
+    assert!(
+        (a - b).abs() < 0.03 * b,
+        "μ_r {a} (stresslets) against {b} (walls)"
+    );
 }
 
 #[test]

@@ -329,16 +329,12 @@ fn dense_suspension_is_thread_independent_and_stays_apart() {
 }
 
 /// The issue's stress test, at the reduced size of `examples/dense_small.toml` (85 capsules of
-/// R = 5 at φ = 0.4 in 48³): Ca = 1, Bq = 50 for 10 t* without an overlap, NaN or a volume
-/// error above 0.5 %. 30 000 coupled steps: about 40 min on one core.
+/// R = 5 at φ = 0.4 in 48³): Ca = 1, Bq = 50 for 10 t* with the paper's two-point kernel, the
+/// default k_V, the automatic spring (t_M γ̇ = 0.05) and the volume constraint, without an
+/// overlap, NaN or a volume error above 0.5 %. 30 000 coupled steps: about 40 min on one core.
 ///
-/// **It fails today** (issue 17 item 2 is open): with the semi-implicit move at its default
-/// scale, the automatic spring (t_M γ̇ = 0.05), the 3-point kernel and the volume constraint
-/// the run stops at 5.1 t* (measured 2026-12-21). With the two-point kernel it stops at
-/// 1.95 t*, and at 5.65 t* at scale 256. In each case the stop is the node-scale mode of the
-/// viscous tension (docs/validation.md §6). Earlier versions of this test passed with an
-/// elastically stiffened membrane (the explicit move at a capped spring, t_M γ̇ = 2.8), which
-/// is not Bq = 50.
+/// Before the two-step mean of the viscous move (docs/validation.md §7) this case stopped by
+/// the face mode at 1.7–1.95 t* (5.1 t* with the 3-point kernel, 5.65 t* at scale 256).
 #[test]
 #[ignore]
 fn dense_viscous_suspension_survives_ten_capillary_times() {
@@ -347,7 +343,6 @@ fn dense_viscous_suspension_survives_ten_capillary_times() {
         &[
             "capsule.capillary=1.0",
             "capsule.boussinesq=50",
-            "ibm.kernel=\"peskin3\"",
             "ibm.volume_constraint=true",
             "run.duration=10",
         ],
@@ -398,9 +393,9 @@ fn max_volume_error(c: &std::collections::HashMap<String, Vec<f64>>) -> f64 {
 
 /// Issue 17 item 2 at the paper's Re with its two-point kernel, at the reduced size of
 /// `examples/dense_small.toml`: Ca = 0.1, Bq = 50, Re = 0.01, 20 t* (30 000 steps, about
-/// 25 min on one core) without an overlap, NaN or a volume error above 0.5 %. It takes the
-/// self-mobility scale 256 and the volume constraint: at the default scale 64 the case stops
-/// at 4.7 t* (docs/validation.md §6).
+/// 25 min on one core) without an overlap, NaN or a volume error above 0.5 %, with the
+/// default move and the volume constraint. Before the two-step mean (docs/validation.md §7)
+/// the case stopped at 4.7 t* at scale 64 and needed scale 256.
 #[test]
 #[ignore]
 fn dense_viscous_suspension_at_the_papers_reynolds_number_runs_twenty_capillary_times() {
@@ -410,7 +405,6 @@ fn dense_viscous_suspension_at_the_papers_reynolds_number_runs_twenty_capillary_
             "capsule.capillary=0.1",
             "capsule.boussinesq=50",
             "flow.reynolds=0.01",
-            "ibm.self_mobility_scale=256",
             "ibm.volume_constraint=true",
             "run.duration=20",
         ],

@@ -315,6 +315,66 @@ fn slip_velocity(tau: f64, g: f64) -> f64 {
     g * (16.0 * lambda - 3.0) / (24.0 * nu)
 }
 
+/// The longitudinal velocity at the edge of the Brillouin zone, u_x ∝ (−1)^x, flips sign
+/// every step and does not decay, at any τ and for BGK and TRT alike: streaming carries every
+/// population with c_x ≠ 0 to a cell of the other parity, so j_x → −j_x exactly (momentum is
+/// conserved by the collision). This is the mode that a node drag lagged by one step feeds
+/// (the face mode of dense suspensions, `membrane::Capsules::two_step_mean`); the test pins
+/// the premise of that explanation.
+#[test]
+fn the_zone_edge_longitudinal_mode_flips_every_step_without_decay() {
+    let l = 4usize;
+    for mode in MODES {
+        for rates in [
+            lattice::Rates::bgk(0.6),
+            lattice::Rates::bgk(1.0),
+            lattice::Rates::bgk(1.5),
+            lattice::Rates::trt(0.8, 0.25),
+            lattice::Rates::trt(1.0, 1.0 / 12.0),
+        ] {
+            let tau = 1.0 / rates.plus;
+            let mut fl = Fluid::<f64>::with_streaming([l, 2, 2], tau, ZBoundary::Periodic, mode);
+            fl.set_rates(rates).unwrap();
+            let amp = 1e-3;
+            for z in 0..2 {
+                for y in 0..2 {
+                    for x in 0..l {
+                        let sign = if x.is_multiple_of(2) { 1.0 } else { -1.0 };
+                        let f = lattice::equilibrium_shifted(0.0, [amp * sign, 0.0, 0.0]);
+                        fl.set_populations(fl.index(x, y, z), &f);
+                    }
+                }
+            }
+            // the momentum's projection on (−1)^x
+            let project = |fl: &Fluid<f64>| -> f64 {
+                (0..fl.cells())
+                    .map(|i| {
+                        let x = i % l;
+                        let (rho, u) = fl.density_velocity(i);
+                        let sign = if x.is_multiple_of(2) { 1.0 } else { -1.0 };
+                        sign * rho * u[0]
+                    })
+                    .sum::<f64>()
+            };
+            let mut p = project(&fl);
+            let p0 = p;
+            for step in 0..40 {
+                fl.step();
+                let q = project(&fl);
+                assert!(
+                    (q + p).abs() < 1e-12 * p0.abs(),
+                    "{mode:?} {rates:?} step {step}: projection {p:e} -> {q:e}, not its negative"
+                );
+                p = q;
+            }
+            assert!(
+                (p - p0).abs() < 1e-11 * p0.abs(),
+                "{mode:?} {rates:?}: decayed to {p:e}"
+            );
+        }
+    }
+}
+
 #[test]
 fn shear_wave_decays_at_the_lattice_viscosity() {
     // u_x = A sin(k z) in a fully periodic box decays as exp(−ν k² t). L = 64 keeps the

@@ -36,7 +36,7 @@ use std::path::{Path, PathBuf};
 /// The first bytes of every checkpoint.
 pub const MAGIC: &[u8; 8] = b"CAPSCKPT";
 /// The format version this build writes (it reads this one and version 1).
-pub const VERSION: u32 = 3;
+pub const VERSION: u32 = 4;
 const HEADER: usize = 24;
 /// Checkpoints kept in `DIR/checkpoints/` (older ones are removed).
 pub const KEEP: usize = 3;
@@ -84,6 +84,9 @@ pub struct Checkpoint {
     pub slip: Vec<[f64; 3]>,
     /// [`crate::membrane::Capsules::export_hinge_state`] (empty where there is none).
     pub hinges: Vec<f64>,
+    /// [`crate::membrane::Capsules::last_interpolated`]: the velocity of the last step that
+    /// the next two-step mean needs (empty where there is none; version 4 on).
+    pub last_interpolated: Vec<[f64; 3]>,
 }
 
 fn put_u64(out: &mut impl Write, v: u64) -> std::io::Result<()> {
@@ -209,6 +212,7 @@ impl Checkpoint {
         put_f64s(&mut p, &self.maxwell)?;
         put_f64s(&mut p, self.slip.as_flattened())?;
         put_f64s(&mut p, &self.hinges)?;
+        put_f64s(&mut p, self.last_interpolated.as_flattened())?;
         p.flush()?;
         Ok((p.crc.finalize(), p.len, p.inner))
     }
@@ -291,6 +295,18 @@ impl Checkpoint {
         } else {
             Vec::new()
         };
+        let last_interpolated = if version >= 4 {
+            let s = r.f64s("last interpolated velocities")?;
+            if s.len() % 3 != 0 {
+                return Err(CheckpointError::Malformed(format!(
+                    "{} interpolated-velocity values is not a multiple of 3",
+                    s.len()
+                )));
+            }
+            s.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
+        } else {
+            Vec::new()
+        };
         if r.at != payload.len() {
             return Err(CheckpointError::Malformed(format!(
                 "{} bytes after the last section",
@@ -309,6 +325,7 @@ impl Checkpoint {
             maxwell,
             slip,
             hinges,
+            last_interpolated,
         })
     }
 
@@ -404,7 +421,27 @@ mod tests {
             maxwell: vec![0.1, 0.2, 0.3, 1.0, 0.0, 1.0],
             slip: vec![[1e-3, -2e-4, 0.0], [0.0, 5e-5, -1e-6]],
             hinges: vec![0.5, 0.25, -1e-3, 0.125],
+            last_interpolated: vec![[2e-3, 0.0, -1e-5], [-3e-4, 1e-6, 0.0]],
         }
+    }
+
+    /// A version-3 file (no interpolated velocities) still reads, with none.
+    #[test]
+    fn reads_version_3_without_the_interpolated_velocities() {
+        let c = Checkpoint {
+            last_interpolated: Vec::new(),
+            ..sample()
+        };
+        let b = c.to_bytes();
+        // version 4 with none ends with their zero count: drop it, re-seal as 3
+        let payload = &b[HEADER..b.len() - 8];
+        let mut v3 = header(crc32fast::hash(payload), payload.len() as u64).to_vec();
+        v3[8..12].copy_from_slice(&3u32.to_le_bytes());
+        v3.extend_from_slice(payload);
+        assert_eq!(Checkpoint::from_bytes(&v3).unwrap(), c);
+        let mut wrong = v3.clone();
+        wrong[8..12].copy_from_slice(&4u32.to_le_bytes());
+        assert!(Checkpoint::from_bytes(&wrong).is_err());
     }
 
     /// A version-2 file (no hinge section) still reads, with no hinge states.
@@ -412,11 +449,13 @@ mod tests {
     fn reads_version_2_without_the_hinge_states() {
         let c = Checkpoint {
             hinges: Vec::new(),
+            last_interpolated: Vec::new(),
             ..sample()
         };
         let b = c.to_bytes();
-        // version 3 with no hinge states ends with its zero count: drop it, re-seal as 2
-        let payload = &b[HEADER..b.len() - 8];
+        // version 4 with no hinge states and no interpolated velocities ends with two zero
+        // counts: drop them, re-seal as 2
+        let payload = &b[HEADER..b.len() - 16];
         let mut v2 = header(crc32fast::hash(payload), payload.len() as u64).to_vec();
         v2[8..12].copy_from_slice(&2u32.to_le_bytes());
         v2.extend_from_slice(payload);
@@ -432,12 +471,13 @@ mod tests {
         let c = Checkpoint {
             slip: Vec::new(),
             hinges: Vec::new(),
+            last_interpolated: Vec::new(),
             ..sample()
         };
         let b = c.to_bytes();
-        // version 3 with an empty slip and no hinges ends with two zero counts: drop them,
-        // re-seal as version 1
-        let payload = &b[HEADER..b.len() - 16];
+        // version 4 with an empty slip, no hinges and no interpolated velocities ends with
+        // three zero counts: drop them, re-seal as version 1
+        let payload = &b[HEADER..b.len() - 24];
         let mut v1 = header(crc32fast::hash(payload), payload.len() as u64).to_vec();
         v1[8..12].copy_from_slice(&1u32.to_le_bytes());
         v1.extend_from_slice(payload);
@@ -479,11 +519,11 @@ mod tests {
             Checkpoint::from_bytes(b"<?xml version=\"1.0\"?> not a checkpoint at all"),
             Err(CheckpointError::Magic)
         ));
-        let mut v4 = b.clone();
-        v4[8] = 4;
+        let mut v5 = b.clone();
+        v5[8] = 5;
         assert!(matches!(
-            Checkpoint::from_bytes(&v4),
-            Err(CheckpointError::Version(4))
+            Checkpoint::from_bytes(&v5),
+            Err(CheckpointError::Version(5))
         ));
         // A foreign payload with a valid header and checksum: lengths that run past the end.
         let mut f = b[..24].to_vec();

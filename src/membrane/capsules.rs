@@ -103,6 +103,8 @@ pub struct CapsulePart {
     pub elastic: Vec<[f64; 3]>,
     pub viscous: Vec<[f64; 3]>,
     pub slip: Vec<[f64; 3]>,
+    /// [`Capsules::last_interpolated`] of its nodes.
+    pub last_interpolated: Vec<[f64; 3]>,
     pub states: Vec<MaxwellState>,
     /// Hinge states of the bending viscosity, one per hinge of the template.
     pub hinges: Vec<HingeState>,
@@ -124,6 +126,10 @@ pub struct Capsules {
     /// The slip Δx − u Δt of the last semi-implicit move ([`super::self_mobility`]), the
     /// next solve's starting guess.
     slip: Vec<[f64; 3]>,
+    /// The interpolated velocity each node had at the last semi-implicit move, before the
+    /// two-step mean ([`Capsules::last_interpolated`]); +∞ before the first (a marker that,
+    /// unlike NaN, compares equal to itself, so that parts compare).
+    last_interpolated: Vec<[f64; 3]>,
     /// Maxwell states in blocks of `LANES` faces, capsule c owning blocks
     /// `block_offsets[c]..block_offsets[c + 1]`.
     states: Vec<MaxwellLanes>,
@@ -150,6 +156,7 @@ impl Capsules {
             elastic: Vec::new(),
             viscous: Vec::new(),
             slip: Vec::new(),
+            last_interpolated: Vec::new(),
             states: Vec::new(),
             block_offsets: vec![0],
             hinge_states: Vec::new(),
@@ -228,6 +235,8 @@ impl Capsules {
         self.elastic.resize(self.positions.len(), [0.0; 3]);
         self.viscous.resize(self.positions.len(), [0.0; 3]);
         self.slip.resize(self.positions.len(), [0.0; 3]);
+        self.last_interpolated
+            .resize(self.positions.len(), [f64::INFINITY; 3]);
         self.node_offsets.push(self.positions.len());
         self.face_offsets
             .push(self.face_offsets.last().unwrap() + fresh.len());
@@ -306,6 +315,55 @@ impl Capsules {
         }
         self.slip.copy_from_slice(slip);
         Ok(())
+    }
+    /// The interpolated velocity of every node at the last semi-implicit move, before the
+    /// two-step mean of [`Capsules::two_step_mean`] (+∞ where there was none yet): part of
+    /// the state a checkpoint keeps.
+    pub fn last_interpolated(&self) -> &[[f64; 3]] {
+        &self.last_interpolated
+    }
+    /// Restores [`Capsules::last_interpolated`]; an empty `u` marks every node as having none
+    /// (a checkpoint from before the two-step mean: its next move uses the step's velocity).
+    pub fn set_last_interpolated(&mut self, u: &[[f64; 3]]) -> Result<(), MembraneError> {
+        if u.is_empty() {
+            self.last_interpolated
+                .iter_mut()
+                .for_each(|s| *s = [f64::INFINITY; 3]);
+            return Ok(());
+        }
+        if u.len() != self.last_interpolated.len() {
+            return Err(MembraneError::NodeCount {
+                got: u.len(),
+                expected: self.last_interpolated.len(),
+            });
+        }
+        self.last_interpolated.copy_from_slice(u);
+        Ok(())
+    }
+    /// Replaces every node's interpolated velocity `u` by the mean of it and the one of the
+    /// step before, ½ (uⁿ + uⁿ⁻¹), and keeps uⁿ for the next step (a node with none before
+    /// keeps its uⁿ).
+    ///
+    /// Why: the semi-implicit move holds the stiff membrane modes back from the fluid, so
+    /// that in the stiff limit a node exerts a drag −u/m on the fluid, one step after it
+    /// read u. The lattice has a mode that flips sign every step: the longitudinal velocity
+    /// at the edge of the Brillouin zone, e.g. u_x ∝ (−1)^x, for which streaming gives
+    /// j_x → −j_x exactly at any τ. A drag lagged by one step pushes that mode along instead
+    /// of against it, and it grows by about h/m per step (h the fluid's one-step response
+    /// to a node force) — the face mode of dense suspensions (docs/validation.md). The mean
+    /// of two steps has no component of a mode that flips every step, so the drag no longer
+    /// feeds it (the flip's amplification factor −1 − h/m becomes −1); for the smooth flow
+    /// it is the velocity at the half step, a lag of ½ Δt.
+    pub fn two_step_mean(&mut self, u: &mut [[f64; 3]]) {
+        u.par_iter_mut()
+            .zip(self.last_interpolated.par_iter_mut())
+            .with_min_len(4096)
+            .for_each(|(now, last)| {
+                let n = *now;
+                let p = if last[0].is_finite() { *last } else { n };
+                *now = std::array::from_fn(|a| 0.5 * n[a] + 0.5 * p[a]);
+                *last = n;
+            });
     }
     /// Per-capsule scalars from the last [`Capsules::compute_forces`].
     pub fn stats(&self) -> &[CapsuleStats] {
@@ -589,7 +647,8 @@ impl Capsules {
             positions: self.positions[r.clone()].to_vec(),
             elastic: self.elastic[r.clone()].to_vec(),
             viscous: self.viscous[r.clone()].to_vec(),
-            slip: self.slip[r].to_vec(),
+            slip: self.slip[r.clone()].to_vec(),
+            last_interpolated: self.last_interpolated[r].to_vec(),
             states: self.maxwell_states(c),
             hinges: self.hinge_states[self.hinge_offsets[c]..self.hinge_offsets[c + 1]].to_vec(),
             stats: self.stats[c],
@@ -621,7 +680,8 @@ impl Capsules {
             p.elastic.len(),
             p.viscous.len(),
             p.slip.len(),
-        ] != [nodes; 4]
+            p.last_interpolated.len(),
+        ] != [nodes; 5]
         {
             return Err(MembraneError::NodeCount {
                 got: p.positions.len(),
@@ -648,6 +708,8 @@ impl Capsules {
         self.elastic.extend_from_slice(&p.elastic);
         self.viscous.extend_from_slice(&p.viscous);
         self.slip.extend_from_slice(&p.slip);
+        self.last_interpolated
+            .extend_from_slice(&p.last_interpolated);
         self.node_offsets.push(self.positions.len());
         self.face_offsets
             .push(self.face_offsets.last().unwrap() + faces);
@@ -677,6 +739,7 @@ impl Capsules {
         retain_by(&mut self.elastic, &node_keep);
         retain_by(&mut self.viscous, &node_keep);
         retain_by(&mut self.slip, &node_keep);
+        retain_by(&mut self.last_interpolated, &node_keep);
         retain_by(&mut self.states, &block_keep);
         retain_by(&mut self.hinge_states, &hinge_keep);
         let counts: Vec<[usize; 4]> = (0..self.len())
@@ -709,9 +772,12 @@ impl Capsules {
     }
 
     /// Forgets the viscous history: S_M = 0 and C_prev = the current C for every face, no
-    /// hinge moments, and no slip.
+    /// hinge moments, no slip and no interpolated velocity of a move before.
     pub fn reset_viscous_history(&mut self) {
         self.slip.iter_mut().for_each(|s| *s = [0.0; 3]);
+        self.last_interpolated
+            .iter_mut()
+            .for_each(|s| *s = [f64::INFINITY; 3]);
         self.reset_hinge_history();
         let mut blocks = Vec::with_capacity(self.states.len());
         for c in 0..self.len() {
@@ -729,5 +795,73 @@ impl Capsules {
             blocks.extend(to_lanes(&fresh));
         }
         self.states = blocks;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn two_capsules() -> Capsules {
+        let mut caps = Capsules::new(MembraneParams::skalak(0.01, 0.01)).unwrap();
+        let t = caps
+            .add_template(Mesh::icosphere(2, 3.0, [0.0; 3]).unwrap())
+            .unwrap();
+        caps.add_capsule(t, [10.0; 3]).unwrap();
+        caps.add_capsule(t, [20.0; 3]).unwrap();
+        caps
+    }
+
+    /// The two-step mean: the first move keeps the step's velocity; after it, a velocity that
+    /// flips every step averages to zero, a constant one stays, a linear ramp lags by half a
+    /// step; the state survives a round trip through parts and a checkpoint's restore.
+    #[test]
+    fn the_two_step_mean_removes_a_mode_that_flips_every_step() {
+        let mut caps = two_capsules();
+        let n = caps.num_nodes();
+        let flip = |k: usize, i: usize| -> [f64; 3] {
+            let s = if k.is_multiple_of(2) { 1.0 } else { -1.0 };
+            [s * (1.0 + i as f64), -s * 0.5, 0.25 * s]
+        };
+        let mut u: Vec<[f64; 3]> = (0..n).map(|i| flip(0, i)).collect();
+        caps.two_step_mean(&mut u);
+        assert!(
+            (0..n).all(|i| u[i] == flip(0, i)),
+            "the first move changed u"
+        );
+        for k in 1..5 {
+            let mut u: Vec<[f64; 3]> = (0..n).map(|i| flip(k, i)).collect();
+            caps.two_step_mean(&mut u);
+            assert!(
+                u.iter().flatten().all(|&v| v == 0.0),
+                "step {k}: {:?}",
+                u[0]
+            );
+        }
+        // a ramp u = a + b k lags by half a step: a + b (k − ½)
+        let mut caps = two_capsules();
+        for k in 0..4 {
+            let mut u = vec![[1.0 + 2.0 * k as f64, 0.0, 0.0]; n];
+            caps.two_step_mean(&mut u);
+            let expect = if k == 0 {
+                1.0
+            } else {
+                1.0 + 2.0 * (k as f64 - 0.5)
+            };
+            assert!(u.iter().all(|v| v[0] == expect), "step {k}: {}", u[0][0]);
+        }
+        // parts carry it; an empty restore forgets it; a restore sets it back
+        let kept = caps.last_interpolated().to_vec();
+        let again = caps.with_parts(vec![caps.part(0), caps.part(1)]).unwrap();
+        assert_eq!(again.last_interpolated(), &kept[..]);
+        caps.set_last_interpolated(&[]).unwrap();
+        assert!(caps
+            .last_interpolated()
+            .iter()
+            .flatten()
+            .all(|v| v.is_infinite()));
+        caps.set_last_interpolated(&kept).unwrap();
+        assert_eq!(caps.last_interpolated(), &kept[..]);
+        assert!(caps.set_last_interpolated(&kept[1..]).is_err());
     }
 }

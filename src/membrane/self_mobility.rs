@@ -61,10 +61,15 @@ pub enum ViscousMove {
     /// The stiff part of the Maxwell branch implicit against the kernel's self-mobility
     /// m_i = scale · Σ_x Δ(x_i − x)² / ρ₀ (module docs), solved with at most `iterations`
     /// conjugate-gradient iterations per step, stopped at the relative residual `tolerance`.
+    /// With `two_step_mean` the move reads the mean of the interpolated velocities of this
+    /// step and the one before ([`crate::membrane::Capsules::two_step_mean`]) instead of this
+    /// step's.
     SelfMobility {
         scale: f64,
         iterations: usize,
         tolerance: f64,
+        #[serde(default)]
+        two_step_mean: bool,
     },
 }
 

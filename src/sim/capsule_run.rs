@@ -388,6 +388,9 @@ pub(crate) fn start_capsules(
                 .set_slip(&ck.slip)
                 .context("checkpoint: slip of the semi-implicit move")?;
             sys.capsules
+                .set_last_interpolated(&ck.last_interpolated)
+                .context("checkpoint: interpolated velocities of the last move")?;
+            sys.capsules
                 .import_hinge_state(&ck.hinges)
                 .context("checkpoint: hinge states of the bending viscosity")?;
             (
@@ -557,6 +560,7 @@ impl driver::Stepper for CapsuleRun {
         ck.maxwell = self.sys.capsules.export_viscous_state();
         ck.slip = self.sys.capsules.slip().to_vec();
         ck.hinges = self.sys.capsules.export_hinge_state();
+        ck.last_interpolated = self.sys.capsules.last_interpolated().to_vec();
         ck
     }
     fn cells(&self) -> usize {

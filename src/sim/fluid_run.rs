@@ -126,7 +126,10 @@ pub fn run_fluid_from(
         Some(ck) => {
             driver::restore_fluid(&mut *fl, ck)?;
             anyhow::ensure!(
-                ck.positions.is_empty() && ck.maxwell.is_empty() && ck.slip.is_empty(),
+                ck.positions.is_empty()
+                    && ck.maxwell.is_empty()
+                    && ck.slip.is_empty()
+                    && ck.last_interpolated.is_empty(),
                 "checkpoint holds capsules but the configuration has none"
             );
             (FluidOutput::resume(dir, ck.mass0, ck.step)?, ck.step + 1)

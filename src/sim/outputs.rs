@@ -253,6 +253,7 @@ pub fn fluid_checkpoint(
         maxwell: Vec::new(),
         slip: Vec::new(),
         hinges: Vec::new(),
+        last_interpolated: Vec::new(),
     }
 }
 

@@ -18,19 +18,21 @@ pub const MAX_PLANNED_STEPS: u64 = 100_000_000;
 /// Range of the mean mesh edge in Δx.
 pub const EDGE_RANGE: [f64; 2] = [0.3, 2.0];
 /// Shortest mean edge (Δx) for a viscous membrane (Bq > 0) without a warning, with the explicit
-/// move or a self-mobility scale below [`DAMPING_SCALE`]. Finer meshes carry a face-to-face mode
-/// of the viscous tension that the two-point kernel does not pass to the fluid; at Bq = 50 it
-/// crumples the membrane once the turning shape is compressed. Quick capsule (R = 5, two-point
-/// kernel, automatic spring), self-mobility scale 16: edge 0.75 Δx stopped at 51.8 t*
-/// (Ca = 0.2) and 9.2 t* (Ca = 1), edge 1.0 Δx ran 70 t* (volume error < 4·10⁻⁴) and 18–20 t*
-/// (docs/validation.md §4).
+/// move, or the semi-implicit one without the two-step mean and at a self-mobility scale below
+/// [`DAMPING_SCALE`]. Finer meshes then carry a face-to-face mode of the viscous tension (the
+/// lagged drag feeding the lattice's mode that flips every step, docs/validation.md §7); at
+/// Bq = 50 it crumples the membrane once the turning shape is compressed. Quick capsule (R = 5,
+/// two-point kernel, automatic spring), self-mobility scale 16 without the mean: edge 0.75 Δx
+/// stopped at 51.8 t* (Ca = 0.2) and 9.2 t* (Ca = 1), edge 1.0 Δx ran 70 t* (volume error
+/// < 4·10⁻⁴) and 18–20 t* (docs/validation.md §4).
 pub const VISCOUS_EDGE_MIN: f64 = 0.9;
-/// The self-mobility scale from which the face mode is damped on the finer meshes: scale 64
-/// held the 0.75 Δx mesh at Ca = 1, Bq = 50 for 20 t* (and 128 gives the same D).
+/// The self-mobility scale from which the face mode is damped on the finer meshes without the
+/// two-step mean: scale 64 held the 0.75 Δx mesh at Ca = 1, Bq = 50 for 20 t*.
 pub const DAMPING_SCALE: f64 = 64.0;
-/// Shortest mean edge (Δx) for a viscous membrane without a warning at a scale of at least
-/// [`DAMPING_SCALE`]: the finest mesh measured to hold there (0.75 Δx; 0.55 Δx failed at
-/// scale 16).
+/// Shortest mean edge (Δx) for a viscous membrane without a warning with the two-step mean
+/// (the default) or at a scale of at least [`DAMPING_SCALE`]: the finest mesh measured to hold
+/// (0.75 Δx, the quick capsule and the dense box; 0.55 Δx failed at scale 16 without the
+/// mean and has not been measured with it).
 pub const VISCOUS_EDGE_MIN_DAMPED: f64 = 0.7;
 
 /// What the run will do and what is suspicious about it.
@@ -77,9 +79,9 @@ pub fn plan(d: &Derived, tau: f64, mean_edge: Option<f64>) -> Plan {
             ));
         }
         let viscous = d.capsule.as_ref().filter(|cd| cd.mu_m > 0.0);
-        let damped = viscous
-            .and_then(|cd| cd.self_mobility_scale)
-            .is_some_and(|s| s >= DAMPING_SCALE);
+        let damped = viscous.is_some_and(|cd| {
+            cd.two_step_mean || cd.self_mobility_scale.is_some_and(|s| s >= DAMPING_SCALE)
+        });
         let min = if damped {
             VISCOUS_EDGE_MIN_DAMPED
         } else {
@@ -90,9 +92,10 @@ pub fn plan(d: &Derived, tau: f64, mean_edge: Option<f64>) -> Plan {
                 "membrane viscosity on a mesh of mean edge {e:.2} Δx (below {min} Δx): \
                  the viscous tension develops a face-to-face mode the kernel does not see, which \
                  at large Bq crumples the membrane after about one turn of the shape (γ̇t ≈ 8–10; \
-                 docs/validation.md §4); a coarser mesh (capsule.mesh ≈ 1.2 R) holds longer, and \
-                 so does ibm.viscous_move = \"self_mobility\" with ibm.self_mobility_scale ≥ \
-                 {DAMPING_SCALE} (the defaults) down to {VISCOUS_EDGE_MIN_DAMPED} Δx"
+                 docs/validation.md §4, §7); a coarser mesh (capsule.mesh ≈ 1.2 R) holds longer, \
+                 and ibm.viscous_move = \"self_mobility\" with ibm.two_step_mean = true (the \
+                 defaults) removes its cause down to {VISCOUS_EDGE_MIN_DAMPED} Δx, as a \
+                 self-mobility scale ≥ {DAMPING_SCALE} without the mean holds it for one capsule"
             ));
         }
     }
@@ -169,7 +172,7 @@ mod tests {
         assert!(!warned(&v, 0.75) && warned(&v, 0.6));
         for weak in [
             viscous(&["ibm.viscous_move=\"explicit\""]),
-            viscous(&["ibm.self_mobility_scale=16"]),
+            viscous(&["ibm.self_mobility_scale=16", "ibm.two_step_mean=false"]),
         ] {
             assert!(warned(&weak, 0.75));
             assert!(plan(&weak, tau, Some(1.0)).warnings.is_empty());

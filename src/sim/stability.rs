@@ -413,18 +413,29 @@ pub fn face_mode_diagnosis(sys: &Coupled) -> Option<String> {
     if r <= FACE_MODE_RATIO {
         return None;
     }
-    let scale = match sys.viscous_move {
-        ViscousMove::SelfMobility { scale, .. } => format!("now {scale}"),
-        ViscousMove::Explicit => "the explicit move is in use".into(),
+    let (scale, mean) = match sys.viscous_move {
+        ViscousMove::SelfMobility {
+            scale,
+            two_step_mean,
+            ..
+        } => (format!("now {scale}"), two_step_mean),
+        ViscousMove::Explicit => ("the explicit move is in use".into(), false),
+    };
+    let cure = if mean {
+        "What holds it longer (docs/validation.md §4, §6): a larger ibm.self_mobility_scale"
+            .to_string()
+    } else {
+        "ibm.two_step_mean = true (the default with ibm.viscous_move = \"self_mobility\") \
+         removes its cause, the one-step lag of the nodes' drag on the lattice's mode that flips \
+         sign every step (docs/validation.md §7). Without it, what holds it longer: a larger \
+         ibm.self_mobility_scale"
+            .to_string()
     };
     Some(format!(
         "The membranes' viscous tension alternates from face to face (face-mode ratio r = {r:.2}; a \
          smooth tension gives 0.2–0.35): this is the face-scale mode of the membrane viscosity, which \
          grows by a constant factor per step until the membrane crumples, not a force too stiff for \
-         the fluid. A lower Re makes it come sooner. What holds it longer (docs/validation.md §4, \
-         §6): a larger ibm.self_mobility_scale ({scale}; 256 instead of 64 took the dense \
-         Ca = 1 case from 1.7 to 5.65 t*, and moves μ_r by about 3 %), ibm.kernel = \"peskin3\", \
-         or a mesh with edges nearer 1 Δx."
+         the fluid. {cure} ({scale}), ibm.kernel = \"peskin3\", or a mesh with edges nearer 1 Δx."
     ))
 }
 

@@ -167,7 +167,13 @@ impl Record {
             p.states.len() as f64,
             p.hinges.len() as f64,
         ]);
-        for v in [&p.positions, &p.elastic, &p.viscous, &p.slip] {
+        for v in [
+            &p.positions,
+            &p.elastic,
+            &p.viscous,
+            &p.slip,
+            &p.last_interpolated,
+        ] {
             push3(out, v);
         }
         for s in &p.states {
@@ -208,6 +214,7 @@ impl Record {
             let elastic = take3(data, &mut at, n);
             let viscous = take3(data, &mut at, n);
             let slip = take3(data, &mut at, n);
+            let last_interpolated = take3(data, &mut at, n);
             let states = data[at..at + 6 * f]
                 .chunks_exact(6)
                 .map(|c| MaxwellState {
@@ -244,6 +251,7 @@ impl Record {
                     elastic,
                     viscous,
                     slip,
+                    last_interpolated,
                     states,
                     hinges,
                     stats,

@@ -352,9 +352,13 @@ impl State {
             scale,
             iterations,
             tolerance,
+            two_step_mean,
         } = self.viscous_move
         {
             if self.capsules.model().viscosity.is_active() {
+                if two_step_mean {
+                    self.capsules.two_step_mean(&mut self.velocities);
+                }
                 let kernel = self.kernel;
                 let n = self.capsules.num_nodes();
                 self.mobility.resize(n, 0.0);
