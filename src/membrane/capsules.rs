@@ -93,6 +93,26 @@ fn split_by<'a, T>(mut s: &'a mut [T], offsets: &[usize]) -> Vec<&'a mut [T]> {
     out
 }
 
+/// Restores a per-node vector from a checkpoint's `src`: copied when it has one entry per node,
+/// every entry set to `none` when it is empty (a checkpoint from before the vector existed).
+fn restore_per_node(
+    dst: &mut [[f64; 3]],
+    src: &[[f64; 3]],
+    none: [f64; 3],
+) -> Result<(), MembraneError> {
+    if src.is_empty() {
+        dst.fill(none);
+    } else if src.len() != dst.len() {
+        return Err(MembraneError::NodeCount {
+            got: src.len(),
+            expected: dst.len(),
+        });
+    } else {
+        dst.copy_from_slice(src);
+    }
+    Ok(())
+}
+
 /// Everything one capsule carries: its template, nodes, the forces and scalars of the last
 /// force pass and its Maxwell states. Capsules move between containers as parts (between the
 /// ranks of a distributed run, `crate::sim::coupled::distributed`), unchanged bit for bit.
@@ -303,18 +323,7 @@ impl Capsules {
     /// Restores the slip ([`Capsules::slip`]); an empty `slip` sets it to zero (a checkpoint
     /// without one: the next solve starts from the explicit move).
     pub fn set_slip(&mut self, slip: &[[f64; 3]]) -> Result<(), MembraneError> {
-        if slip.is_empty() {
-            self.slip.iter_mut().for_each(|s| *s = [0.0; 3]);
-            return Ok(());
-        }
-        if slip.len() != self.slip.len() {
-            return Err(MembraneError::NodeCount {
-                got: slip.len(),
-                expected: self.slip.len(),
-            });
-        }
-        self.slip.copy_from_slice(slip);
-        Ok(())
+        restore_per_node(&mut self.slip, slip, [0.0; 3])
     }
     /// The interpolated velocity of every node at the last semi-implicit move, before the
     /// two-step mean of [`Capsules::two_step_mean`] (+∞ where there was none yet): part of
@@ -325,20 +334,7 @@ impl Capsules {
     /// Restores [`Capsules::last_interpolated`]; an empty `u` marks every node as having none
     /// (a checkpoint from before the two-step mean: its next move uses the step's velocity).
     pub fn set_last_interpolated(&mut self, u: &[[f64; 3]]) -> Result<(), MembraneError> {
-        if u.is_empty() {
-            self.last_interpolated
-                .iter_mut()
-                .for_each(|s| *s = [f64::INFINITY; 3]);
-            return Ok(());
-        }
-        if u.len() != self.last_interpolated.len() {
-            return Err(MembraneError::NodeCount {
-                got: u.len(),
-                expected: self.last_interpolated.len(),
-            });
-        }
-        self.last_interpolated.copy_from_slice(u);
-        Ok(())
+        restore_per_node(&mut self.last_interpolated, u, [f64::INFINITY; 3])
     }
     /// Replaces every node's interpolated velocity `u` by the mean of it and the one of the
     /// step before, ½ (uⁿ + uⁿ⁻¹), and keeps uⁿ for the next step (a node with none before
