@@ -423,13 +423,11 @@ pub fn face_mode_diagnosis(sys: &Coupled) -> Option<String> {
     };
     let cure = if mean {
         "What holds it longer (docs/validation.md §4, §6): a larger ibm.self_mobility_scale"
-            .to_string()
     } else {
         "ibm.two_step_mean = true (the default with ibm.viscous_move = \"self_mobility\") \
          removes its cause, the one-step lag of the nodes' drag on the lattice's mode that flips \
          sign every step (docs/validation.md §7). Without it, what holds it longer: a larger \
          ibm.self_mobility_scale"
-            .to_string()
     };
     Some(format!(
         "The membranes' viscous tension alternates from face to face (face-mode ratio r = {r:.2}; a \
