@@ -178,7 +178,7 @@ fn stop_and_resume_is_bitwise_the_uninterrupted_run_with_any_thread_count() {
 #[test]
 fn a_finished_run_extended_by_resume_is_bitwise_the_longer_run() {
     // 1.5 t* (1440 steps, on the row cadence of 96 steps), finished and fitted, then taken
-    // on to the reference's 2.5 t* with `resume --duration`.
+    // on to 2 t* with `resume --steps` and to the reference's 2.5 t* with `resume --duration`.
     let d = fresh("extend");
     let o = run_cmd(&d, 2)
         .args(["--set", "run.duration=1.5"])
@@ -201,6 +201,17 @@ fn a_finished_run_extended_by_resume_is_bitwise_the_longer_run() {
         err.contains("--steps/--duration") && err.contains("1440"),
         "{err}"
     );
+    // `--steps` on a run that counts in t*: step 1920 is 2 t*, and the intervals stay in t*.
+    let o = bin()
+        .arg("resume")
+        .arg(&d)
+        .args(["--quiet", "--threads", "2", "--steps", "1920"])
+        .output()
+        .unwrap();
+    ok(&o, "extension by --steps");
+    let mid: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(mid["steps"].as_u64(), Some(1920));
     let o = bin()
         .arg("resume")
         .arg(&d)

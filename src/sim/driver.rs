@@ -522,6 +522,28 @@ pub fn extend_config(config: &str, length: RunLength) -> Result<String> {
     toml::to_string(&table).context("serialising the extended configuration")
 }
 
+/// `--steps n` for the run of the stored configuration `config`: the same, or, where the run
+/// counts in t* (`run.duration`, so that its output, VTK and checkpoint intervals are in t*
+/// too), the duration n/t* that ends at step n (checked once the new configuration is parsed).
+fn steps_as_length(config: &str, path: &Path, n: u64) -> Result<RunLength> {
+    if !stored_table(config)?
+        .get("run")
+        .and_then(|r| r.as_table())
+        .is_some_and(|r| r.contains_key("duration"))
+    {
+        return Ok(RunLength::Steps(n));
+    }
+    let loaded = crate::config::parse(
+        config,
+        &format!("the configuration in {}", path.display()),
+        &[],
+    )?;
+    let d = crate::units::Derived::from_config(&loaded.config);
+    let t_star = d.capsule.as_ref().map_or(0.0, |c| c.t_star);
+    anyhow::ensure!(t_star > 0.0, "--steps: the run has no capillary time t*");
+    Ok(RunLength::Duration(n as f64 / t_star))
+}
+
 /// The checkpoint configuration `config` with `domain.collision = "bgk"` where it names no
 /// collision: checkpoints written before the collision could be chosen (and TRT became the
 /// default) ran BGK, and go on with it. Runs since then store the collision they use
@@ -551,6 +573,14 @@ pub fn checkpoint_config(
     opts: &RunOptions,
 ) -> Result<crate::config::Loaded> {
     ck.config = collision_of_older_checkpoints(&ck.config)?;
+    let asked_steps = match length {
+        Some(RunLength::Steps(n)) => Some(n),
+        _ => None,
+    };
+    let length = match length {
+        Some(RunLength::Steps(n)) => Some(steps_as_length(&ck.config, path, n)?),
+        other => other,
+    };
     if let Some(length) = length {
         ck.config = extend_config(&ck.config, length)?;
     }
@@ -568,6 +598,13 @@ pub fn checkpoint_config(
     }
     if length.is_some() {
         let d = crate::units::Derived::from_config(&loaded.config);
+        if let Some(n) = asked_steps {
+            anyhow::ensure!(
+                d.steps == n,
+                "--steps {n}: this run counts its length in t* (run.duration), and step {n} is \
+                 no whole number of its steps; give --duration instead"
+            );
+        }
         anyhow::ensure!(
             d.steps > ck.step,
             "--steps/--duration: the new end (step {}) must lie after the checkpoint's step \
