@@ -310,6 +310,12 @@ pub struct CoupledBench {
     pub spread_ms: f64,
     pub fluid_in_coupled_ms: f64,
     pub interpolate_ms: f64,
+    /// The node move; with a viscous membrane the semi-implicit solve, whose conjugate-gradient
+    /// iterations per capsule and step (mean over the timed steps, and the most of any capsule
+    /// since the start) are `move_iterations_mean` and `move_iterations_max`.
+    pub move_ms: f64,
+    pub move_iterations_mean: f64,
+    pub move_iterations_max: usize,
     /// On several ranks: the exchanges of ghost nodes, velocities and migrating capsules
     /// (rank 0's time), rank 0's owned nodes at the end and the ghost nodes it received per
     /// step.
@@ -318,7 +324,7 @@ pub struct CoupledBench {
     pub ghost_nodes: Option<f64>,
     /// Capsules rank 0 sent or received by migration over the warm-up and timed steps.
     pub migrated: Option<u64>,
-    /// Each rank's membrane, contact, spread, fluid, interpolate+move and exchange ms/step and
+    /// Each rank's membrane, contact, spread, fluid, interpolate, move and exchange ms/step and
     /// ghost nodes received per step.
     pub per_rank: Vec<Vec<f64>>,
     /// The steps of the configuration's whole run (`run.duration` or `run.steps`), and the
@@ -342,6 +348,7 @@ pub fn bench_coupled(
         sys.step()?;
     }
     sys.times = Default::default();
+    let (iterations0, solves0) = (sys.move_iterations, sys.move_solves);
     sys.fluid.finish();
     let t = Instant::now();
     for _ in 0..steps {
@@ -358,6 +365,7 @@ pub fn bench_coupled(
         per(times.spread),
         per(times.fluid),
         per(times.interpolate),
+        per(times.move_nodes),
         per(times.exchange),
         sys.ghost_nodes_per_step().unwrap_or(0.0),
     ];
@@ -365,6 +373,13 @@ pub fn bench_coupled(
         Some(c) => c.all_gather(&mine),
         None => vec![mine.to_vec()],
     };
+    let solves = sys.move_solves - solves0;
+    let move_iterations_mean = if solves > 0 {
+        (sys.move_iterations - iterations0) as f64 / solves as f64
+    } else {
+        0.0
+    };
+    let move_iterations_max = sys.max_move_iterations;
     let ghosts = sys.ghost_nodes_per_step();
     let migrated = sys.migrated();
     let owned_nodes = sys.capsules.num_nodes();
@@ -403,6 +418,9 @@ pub fn bench_coupled(
         spread_ms: per(times.spread),
         fluid_in_coupled_ms: per(times.fluid),
         interpolate_ms: per(times.interpolate),
+        move_ms: per(times.move_nodes),
+        move_iterations_mean,
+        move_iterations_max,
         exchange_ms: per(times.exchange),
         owned_nodes,
         ghost_nodes: ghosts,
@@ -497,18 +515,26 @@ impl std::fmt::Display for CoupledBench {
             "{}: {}x{}x{}, {} capsules ({} nodes), {} ranks x {} threads\n\
              coupled {:.2} ms/step ({:.1} MLUPS), bare fluid {:.2} ms/step ({:.1} MLUPS): ratio {:.2}\n\
              per step: membrane forces {:.2} ms, contact {:.2} ms, spread {:.2} ms, fluid {:.2} ms, \
-             interpolate+move {:.2} ms\n\
+             interpolate {:.2} ms, move {:.2} ms\n\
              the configuration's run: {} steps, about {} at this step",
             r.config, r.size[0], r.size[1], r.size[2], r.capsules, r.nodes, r.ranks, r.threads,
             r.coupled_ms_per_step, r.coupled_mlups, r.fluid_ms_per_step, r.fluid_mlups, r.ratio,
             r.membrane_forces_ms, r.contact_ms, r.spread_ms, r.fluid_in_coupled_ms, r.interpolate_ms,
-            r.run_steps,
+            r.move_ms, r.run_steps,
             if r.run_hours >= 1.0 {
                 format!("{:.1} h", r.run_hours)
             } else {
                 format!("{:.1} min", r.run_hours * 60.0)
             },
         )?;
+        if r.move_iterations_max > 0 {
+            write!(
+                f,
+                "\nsemi-implicit move: {:.1} conjugate-gradient iterations per capsule and step \
+                 (most {})",
+                r.move_iterations_mean, r.move_iterations_max
+            )?;
+        }
         if let Some(g) = r.ghost_nodes {
             write!(
                 f,
@@ -526,8 +552,8 @@ impl std::fmt::Display for CoupledBench {
                 write!(
                     f,
                     "\nrank {k}: membrane {:.2}, contact {:.2}, spread {:.2}, fluid {:.2}, \
-                     interpolate+move {:.2}, exchanges {:.2} ms; {:.0} ghost nodes",
-                    v[0], v[1], v[2], v[3], v[4], v[5], v[6]
+                     interpolate {:.2}, move {:.2}, exchanges {:.2} ms; {:.0} ghost nodes",
+                    v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]
                 )?;
             }
         }

@@ -427,8 +427,8 @@ impl Capsules {
     /// viscous forces, solves (M⁻¹ + G K) Δx = M⁻¹ u − (1 − a) φ_v per capsule into `dx`, and
     /// removes the volume change of the slip Δx − u ([`super::self_mobility::remove_volume_slip`]).
     /// Parallel over capsules, each solved alone, so the result does not depend on the number
-    /// of threads. Returns the most iterations any capsule took. Without membrane viscosity
-    /// `dx` = `u`.
+    /// of threads. Returns the most iterations any capsule took and their sum over the
+    /// capsules. Without membrane viscosity `dx` = `u`.
     pub fn self_mobility_moves(
         &mut self,
         dt: f64,
@@ -437,11 +437,11 @@ impl Capsules {
         dx: &mut [[f64; 3]],
         max_iterations: usize,
         tolerance: f64,
-    ) -> usize {
+    ) -> (usize, u64) {
         let visc = self.model.viscosity;
         if !visc.is_active() {
             dx.copy_from_slice(u);
-            return 0;
+            return (0, 0);
         }
         let (gain, relax) = (visc.gain(dt), 1.0 - visc.decay(dt));
         let hinge_c = self.model.hinge_c;
@@ -491,11 +491,10 @@ impl Capsules {
                     for ((si, di), ui) in slip.iter_mut().zip(d.iter()).zip(u) {
                         *si = std::array::from_fn(|a| di[a] - ui[a]);
                     }
-                    it
+                    (it, it as u64)
                 },
             )
-            .max()
-            .unwrap_or(0)
+            .reduce(|| (0, 0), |a, b| (a.0.max(b.0), a.1 + b.1))
     }
 
     /// Corrects the node displacements `dx` of every capsule so that each keeps its

@@ -37,6 +37,8 @@ pub struct PhaseTimes {
     pub spread: f64,
     pub fluid: f64,
     pub interpolate: f64,
+    /// The node move (phase 6), with the semi-implicit solve of a viscous membrane.
+    pub move_nodes: f64,
     /// Distributed runs: the ghost-node costs, not counted in the phases above: packing,
     /// sending and merging the ghost nodes, sending back and placing their velocities, and
     /// migrating capsules.
@@ -80,6 +82,11 @@ pub struct State {
     displacement: Vec<[f64; 3]>,
     /// Most conjugate-gradient iterations of a semi-implicit move so far.
     pub max_move_iterations: usize,
+    /// Conjugate-gradient iterations of the semi-implicit moves so far, summed over the
+    /// capsules held, and the number of capsule solves they took (their mean per solve is
+    /// what `bench --config` reports).
+    pub move_iterations: u64,
+    pub move_solves: u64,
 }
 
 /// How one body (a decomposition, a device) carries out the phases of [`Coupled::step`] on a
@@ -217,6 +224,8 @@ impl Coupled {
             mobility: Vec::new(),
             displacement: Vec::new(),
             max_move_iterations: 0,
+            move_iterations: 0,
+            move_solves: 0,
         };
         Self {
             state,
@@ -242,6 +251,7 @@ impl Coupled {
         s.fluid.finish();
         let t4 = Instant::now();
         let exchange_back = b.interpolate(s);
+        let t4m = Instant::now();
         b.move_nodes(s);
         let t5 = Instant::now();
         let exchange_end = b.end(s);
@@ -250,7 +260,8 @@ impl Coupled {
         t.contact += (t2 - t1).as_secs_f64() - exchange_contact;
         t.spread += (t3 - t2).as_secs_f64();
         t.fluid += (t4 - t3).as_secs_f64();
-        t.interpolate += (t5 - t4).as_secs_f64() - exchange_back;
+        t.interpolate += (t4m - t4).as_secs_f64() - exchange_back;
+        t.move_nodes += (t5 - t4m).as_secs_f64();
         t.exchange += exchange_begin + exchange_contact + exchange_back + exchange_end;
         Ok(())
     }
@@ -368,7 +379,7 @@ impl State {
                     .zip(self.capsules.positions())
                     .with_min_len(4096)
                     .for_each(|(m, p)| *m = scale * kernel.self_weight(*p));
-                let it = self.capsules.self_mobility_moves(
+                let (it, total) = self.capsules.self_mobility_moves(
                     1.0,
                     &self.mobility,
                     &self.velocities,
@@ -377,6 +388,8 @@ impl State {
                     tolerance,
                 );
                 self.max_move_iterations = self.max_move_iterations.max(it);
+                self.move_iterations += total;
+                self.move_solves += self.capsules.len() as u64;
                 std::mem::swap(&mut self.velocities, &mut self.displacement);
             }
         }
