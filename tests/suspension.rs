@@ -329,33 +329,72 @@ fn dense_suspension_is_thread_independent_and_stays_apart() {
 }
 
 /// The issue's stress test, at the reduced size of `examples/dense_small.toml` (85 capsules of
-/// R = 5 at φ = 0.4 in 48³): Ca = 1, Bq = 50 for 10 t* with the paper's two-point kernel, the
-/// default k_V, the automatic spring (t_M γ̇ = 0.05) and the volume constraint, without an
-/// overlap, NaN or a volume error above 0.5 %. 30 000 coupled steps: about 40 min on one core.
+/// R = 5 at φ = 0.4 in 48³): Ca = 1, Bq = 50 for 20 t* at Re 0.05 with the paper's two-point
+/// kernel, the default k_V, the automatic spring (t_M γ̇ = 0.05) and the volume constraint,
+/// without an overlap, NaN or a volume error above 0.5 %. 60 000 coupled steps: about 35 min
+/// on one free core. Re 0.05 stands in for the paper's 0.01 here because the two agree to
+/// 0.2 % in ⟨D⟩ and μ_r over the first 5 t* (the test below runs those at Re 0.01).
 ///
 /// Before the two-step mean of the viscous move (docs/validation.md §7) this case stopped by
 /// the face mode at 1.7–1.95 t* (5.1 t* with the 3-point kernel, 5.65 t* at scale 256).
 #[test]
 #[ignore]
-fn dense_viscous_suspension_survives_ten_capillary_times() {
+fn dense_viscous_suspension_survives_twenty_capillary_times() {
     let (c, out) = dense_small(
         "phi04",
         &[
             "capsule.capillary=1.0",
             "capsule.boussinesq=50",
             "ibm.volume_constraint=true",
-            "run.duration=10",
+            "run.duration=20",
         ],
     );
     let (min_gap, vol) = (min_gap(&c), max_volume_error(&c));
     let s = summary(&out);
     eprintln!(
-        "φ = 0.4, Ca = 1, Bq = 50, 10 t*: min gap {min_gap:.3}, max volume error {vol:.2e}, mu_r {} ± {}, mu_r_wall {} ± {}, <D> {}, Σv/Σp {}",
+        "φ = 0.4, Ca = 1, Bq = 50, 20 t*: min gap {min_gap:.3}, max volume error {vol:.2e}, mu_r {} ± {}, mu_r_wall {} ± {}, <D> {}, Σv/Σp {}",
         s["mu_r"], s["mu_r_err"], s["mu_r_wall"], s["mu_r_wall_err"], s["D"]["mean"], s["sigma_v_over_sigma_p"]
     );
+    assert_reached(&c, 20.0);
     assert!(c.values().all(|col| col.iter().all(|v| !v.is_nan())));
     assert!(min_gap > 0.1, "membranes came within {min_gap}");
     assert!(vol < 5e-3, "volume error {vol}");
+}
+
+/// The same case at the paper's Re = 0.01 for 5 t* (75 000 steps, about 45 min on one free
+/// core; the issue asks for at least 5 t* there).
+#[test]
+#[ignore]
+fn dense_viscous_suspension_at_ca_1_and_the_papers_reynolds_number_runs_five_capillary_times() {
+    let (c, _) = dense_small(
+        "phi04_ca1_re001",
+        &[
+            "capsule.capillary=1.0",
+            "capsule.boussinesq=50",
+            "flow.reynolds=0.01",
+            "ibm.volume_constraint=true",
+            "run.duration=5",
+        ],
+    );
+    let (min_gap, vol) = (min_gap(&c), max_volume_error(&c));
+    let n = c["time"].len();
+    eprintln!(
+        "φ = 0.4, Ca = 1, Bq = 50, Re = 0.01, 5 t*: min gap {min_gap:.3}, max volume error {vol:.2e}, mu_r {:.3} (stresslets) {:.3} (walls), <D> {:.4}",
+        c["mu_r_stresslet"][n - 1], c["mu_r_wall"][n - 1], c["mean_D"][n - 1]
+    );
+    assert_reached(&c, 5.0);
+    assert!(c.values().all(|col| col.iter().all(|v| !v.is_nan())));
+    assert!(min_gap > 0.1, "membranes came within {min_gap}");
+    assert!(vol < 5e-3, "volume error {vol}");
+}
+
+/// The run's last row is at `t` t* (it was not stopped early).
+fn assert_reached(c: &std::collections::HashMap<String, Vec<f64>>, t: f64) {
+    let last = *c["time"].last().unwrap();
+    assert!(
+        (last - t).abs() < 1e-6,
+        "the run stopped at {last} t*, not {t}"
+    );
 }
 
 /// `examples/dense_small.toml` run with the `--set` overrides `sets` (rows every 0.1 t*, no
@@ -416,11 +455,7 @@ fn dense_viscous_suspension_at_the_papers_reynolds_number_runs_twenty_capillary_
         c["mu_r_stresslet"][n - 1], c["mu_r_wall"][n - 1], c["mean_D"][n - 1]
     );
     assert!(c.values().all(|col| col.iter().all(|v| !v.is_nan())));
-    assert_eq!(
-        c["time"][n - 1].round(),
-        20.0,
-        "the run did not reach 20 t*"
-    );
+    assert_reached(&c, 20.0);
     assert!(min_gap > 0.1, "membranes came within {min_gap}");
     assert!(vol < 5e-3, "volume error {vol}");
     // the two viscosities of the paper's definition agree at this Re
