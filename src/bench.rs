@@ -316,6 +316,9 @@ pub struct CoupledBench {
     pub move_ms: f64,
     pub move_iterations_mean: f64,
     pub move_iterations_max: usize,
+    /// The share of the timed capsule solves that the bounds stopped at the warm start,
+    /// before the preconditioner was formed.
+    pub move_early_stop_share: f64,
     /// On several ranks: the exchanges of ghost nodes, velocities and migrating capsules
     /// (rank 0's time), rank 0's owned nodes at the end and the ghost nodes it received per
     /// step.
@@ -348,7 +351,8 @@ pub fn bench_coupled(
         sys.step()?;
     }
     sys.times = Default::default();
-    let (iterations0, solves0) = (sys.move_iterations, sys.move_solves);
+    let (iterations0, solves0, early0) =
+        (sys.move_iterations, sys.move_solves, sys.move_early_stops);
     sys.fluid.finish();
     let t = Instant::now();
     for _ in 0..steps {
@@ -374,11 +378,15 @@ pub fn bench_coupled(
         None => vec![mine.to_vec()],
     };
     let solves = sys.move_solves - solves0;
-    let move_iterations_mean = if solves > 0 {
-        (sys.move_iterations - iterations0) as f64 / solves as f64
-    } else {
-        0.0
+    let per_solve = |v: u64| {
+        if solves > 0 {
+            v as f64 / solves as f64
+        } else {
+            0.0
+        }
     };
+    let move_iterations_mean = per_solve(sys.move_iterations - iterations0);
+    let move_early_stop_share = per_solve(sys.move_early_stops - early0);
     let move_iterations_max = sys.max_move_iterations;
     let ghosts = sys.ghost_nodes_per_step();
     let migrated = sys.migrated();
@@ -421,6 +429,7 @@ pub fn bench_coupled(
         move_ms: per(times.move_nodes),
         move_iterations_mean,
         move_iterations_max,
+        move_early_stop_share,
         exchange_ms: per(times.exchange),
         owned_nodes,
         ghost_nodes: ghosts,
@@ -527,12 +536,14 @@ impl std::fmt::Display for CoupledBench {
                 format!("{:.1} min", r.run_hours * 60.0)
             },
         )?;
-        if r.move_iterations_max > 0 {
+        if r.move_iterations_max > 0 || r.move_early_stop_share > 0.0 {
             write!(
                 f,
                 "\nsemi-implicit move: {:.1} conjugate-gradient iterations per capsule and step \
-                 (most {})",
-                r.move_iterations_mean, r.move_iterations_max
+                 (most {}), {:.0} % of the solves stopped at the warm start by the bounds",
+                r.move_iterations_mean,
+                r.move_iterations_max,
+                100.0 * r.move_early_stop_share
             )?;
         }
         if let Some(g) = r.ghost_nodes {

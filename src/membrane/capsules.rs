@@ -427,8 +427,9 @@ impl Capsules {
     /// viscous forces, solves (M⁻¹ + G K) Δx = M⁻¹ u − (1 − a) φ_v per capsule into `dx`, and
     /// removes the volume change of the slip Δx − u ([`super::self_mobility::remove_volume_slip`]).
     /// Parallel over capsules, each solved alone, so the result does not depend on the number
-    /// of threads. Returns the most iterations any capsule took and their sum over the
-    /// capsules. Without membrane viscosity `dx` = `u`.
+    /// of threads. Returns the most iterations any capsule took, their sum over the capsules
+    /// and how many capsules stopped early ([`super::self_mobility::SolveStats::early_stop`]).
+    /// Without membrane viscosity `dx` = `u`.
     pub fn self_mobility_moves(
         &mut self,
         dt: f64,
@@ -437,11 +438,11 @@ impl Capsules {
         dx: &mut [[f64; 3]],
         max_iterations: usize,
         tolerance: f64,
-    ) -> (usize, u64) {
+    ) -> (usize, u64, u64) {
         let visc = self.model.viscosity;
         if !visc.is_active() {
             dx.copy_from_slice(u);
-            return (0, 0);
+            return (0, 0, 0);
         }
         let (gain, relax) = (visc.gain(dt), 1.0 - visc.decay(dt));
         let hinge_c = self.model.hinge_c;
@@ -464,7 +465,7 @@ impl Capsules {
                     for ((di, ui), si) in d.iter_mut().zip(u).zip(slip.iter()) {
                         *di = std::array::from_fn(|a| ui[a] + si[a]);
                     }
-                    let it = super::self_mobility::solve_move(
+                    let st = super::self_mobility::solve_move(
                         &tpl.reference,
                         &tpl.mesh.faces,
                         hinge.then_some((&tpl.hinge_unit_weights[..], hinge_c)),
@@ -478,8 +479,7 @@ impl Capsules {
                         max_iterations,
                         tolerance,
                         s,
-                    )
-                    .iterations;
+                    );
                     super::self_mobility::remove_volume_slip(
                         &tpl.mesh.faces,
                         x,
@@ -491,10 +491,14 @@ impl Capsules {
                     for ((si, di), ui) in slip.iter_mut().zip(d.iter()).zip(u) {
                         *si = std::array::from_fn(|a| di[a] - ui[a]);
                     }
-                    (it, it as u64)
+                    (
+                        st.iterations,
+                        st.iterations as u64,
+                        u64::from(st.early_stop),
+                    )
                 },
             )
-            .reduce(|| (0, 0), |a, b| (a.0.max(b.0), a.1 + b.1))
+            .reduce(|| (0, 0, 0), |a, b| (a.0.max(b.0), a.1 + b.1, a.2 + b.2))
     }
 
     /// Corrects the node displacements `dx` of every capsule so that each keeps its

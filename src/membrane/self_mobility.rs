@@ -86,8 +86,11 @@ pub struct FrozenFace {
 pub struct SolveStats {
     /// Conjugate-gradient iterations.
     pub iterations: usize,
-    /// Final residual relative to the right-hand side, in the preconditioner's norm.
+    /// Final residual relative to the right-hand side, in the preconditioner's norm (after
+    /// an early stop, the bound that allowed it).
     pub residual: f64,
+    /// Whether the warm start was accepted by the bounds, without the preconditioner.
+    pub early_stop: bool,
 }
 
 /// Default relative residual (in the preconditioner's norm, relative to the right-hand side)
@@ -270,6 +273,29 @@ fn diagonal_blocks(
     }
 }
 
+/// The traces of K's diagonal blocks, tr K_kk = Σ_faces∋k A0 J (2 g·h + |v|²) =
+/// Σ A0 J · 3 g·C⁻¹g (in [`diagonal_blocks`]' notation: tr P = tr(C⁻¹C) = 2 on the tangent
+/// plane, and |v|² = hᵀC h = g·h), for the bounds of the solve's early stop.
+fn diagonal_traces(
+    reference: &Reference,
+    faces: &[[u32; 3]],
+    frozen: &[FrozenFace],
+    n: usize,
+    out: &mut Vec<f64>,
+) {
+    out.clear();
+    out.resize(n, 0.0);
+    for ((f, r), fz) in faces.iter().zip(&reference.faces).zip(frozen) {
+        let ci = fz.ci;
+        let w = 3.0 * r.a0 * fz.j;
+        for k in 0..3 {
+            let g = r.grad[k];
+            let gh = g[0] * (ci.xx * g[0] + ci.xy * g[1]) + g[1] * (ci.xy * g[0] + ci.yy * g[1]);
+            out[f[k] as usize] += w * gh;
+        }
+    }
+}
+
 /// Inverse of a symmetric positive-definite 3×3 matrix (by its adjugate).
 fn inverse3(m: [[f64; 3]; 3]) -> [[f64; 3]; 3] {
     let c = |i: usize, j: usize| {
@@ -304,6 +330,8 @@ pub struct Scratch {
     q: Vec<[f64; 3]>,
     /// Inverse diagonal blocks (M⁻¹ + G K_ii)⁻¹ of the preconditioner.
     pinv: Vec<[[f64; 3]; 3]>,
+    /// tr K_ii, for the early stop's bounds.
+    trace: Vec<f64>,
     /// The volume gradient and moved positions of [`remove_volume_slip`].
     pub(super) grad: Vec<[f64; 3]>,
     pub(super) moved: Vec<[f64; 3]>,
@@ -343,6 +371,49 @@ pub fn solve_move(
         v.clear();
         v.resize(n, [0.0; 3]);
     }
+    // b = M⁻¹ u − (1 − a) φ_v ; x0 = dx as given (u plus a guess of the slip δ = x0 − u)
+    //   ⇒  r0 = b − A x0 = −(1 − a) φ_v − M⁻¹ δ − G K x0
+    tangent_apply_lanes(reference, faces, &s.frozen_lanes, dx, &mut s.q);
+    if with_hinges {
+        super::hinge_viscosity::tangent_add(hinges, &s.hinges, dx, &mut s.q);
+    }
+    for i in 0..n {
+        for a in 0..3 {
+            s.r[i][a] =
+                -relax * phi_v[i][a] - (dx[i][a] - u[i][a]) / mobility[i] - gain * s.q[i][a];
+        }
+    }
+    let rhs = |i: usize| -> [f64; 3] {
+        std::array::from_fn(|a| u[i][a] / mobility[i] - relax * phi_v[i][a])
+    };
+    // Most steps the warm start already meets the tolerance (docs/validation.md §7, the
+    // cost). That is decided here without the preconditioner where bounds allow: with
+    // P_i = I/m_i + G K_ii and K_ii positive semi-definite, P_i⁻¹ ≤ m_i I and
+    // P_i⁻¹ ≥ I/(1/m_i + G tr K_ii), so r·P⁻¹r ≤ Σ m_i |r_i|² and b·P⁻¹b ≥ Σ |b_i|²/(1/m_i +
+    // G tr K_ii). Where those bounds meet the stop (with a factor 2 against round-off), the
+    // exact test below would have stopped before the first iteration too, so the move is
+    // bitwise the one of the full path.
+    if !with_hinges && gain >= 0.0 && max_iterations > 0 {
+        diagonal_traces(reference, faces, &s.frozen, n, &mut s.trace);
+        let (mut r_up, mut b_low) = (0.0, 0.0);
+        for i in 0..n {
+            let (r, b) = (s.r[i], rhs(i));
+            r_up += mobility[i] * (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]);
+            b_low +=
+                (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]) / (1.0 / mobility[i] + gain * s.trace[i]);
+        }
+        if r_up <= 0.5 * tolerance * tolerance * b_low {
+            return SolveStats {
+                iterations: 0,
+                residual: if b_low > 0.0 {
+                    (r_up / b_low).sqrt()
+                } else {
+                    0.0
+                },
+                early_stop: true,
+            };
+        }
+    }
     // block-Jacobi preconditioner P_i = I/m_i + G K_ii
     s.pinv.clear();
     s.pinv.resize(n, [[0.0; 3]; 3]);
@@ -357,21 +428,11 @@ pub fn solve_move(
         }
         *b = inverse3(p);
     }
-    // b = M⁻¹ u − (1 − a) φ_v ; x0 = dx as given (u plus a guess of the slip δ = x0 − u)
-    //   ⇒  r0 = b − A x0 = −(1 − a) φ_v − M⁻¹ δ − G K x0
-    tangent_apply_lanes(reference, faces, &s.frozen_lanes, dx, &mut s.q);
-    if with_hinges {
-        super::hinge_viscosity::tangent_add(hinges, &s.hinges, dx, &mut s.q);
-    }
     let mut bnorm = 0.0;
     for i in 0..n {
-        let b: [f64; 3] = std::array::from_fn(|a| u[i][a] / mobility[i] - relax * phi_v[i][a]);
+        let b = rhs(i);
         let pb = mul3(&s.pinv[i], b);
         bnorm += b[0] * pb[0] + b[1] * pb[1] + b[2] * pb[2];
-        for a in 0..3 {
-            s.r[i][a] =
-                -relax * phi_v[i][a] - (dx[i][a] - u[i][a]) / mobility[i] - gain * s.q[i][a];
-        }
         s.z[i] = mul3(&s.pinv[i], s.r[i]);
     }
     s.p.copy_from_slice(&s.z);
@@ -413,6 +474,7 @@ pub fn solve_move(
         } else {
             0.0
         },
+        early_stop: false,
     }
 }
 
@@ -610,6 +672,119 @@ mod tests {
             assert!(a.iter().flatten().any(|v| *v != 0.0));
             assert_eq!(a, b);
         }
+    }
+
+    /// The traces of the early stop are those of the diagonal blocks, to round-off.
+    #[test]
+    fn self_mobility_diagonal_traces_are_the_blocks_traces() {
+        let (mesh, reference, x) = deformed(11);
+        let n = x.len();
+        let mut fz = Vec::new();
+        freeze(&reference, &mesh.faces, &x, &mut fz);
+        let mut blocks = vec![[[0.0; 3]; 3]; n];
+        diagonal_blocks(&reference, &mesh.faces, &fz, &mut blocks);
+        let mut traces = Vec::new();
+        diagonal_traces(&reference, &mesh.faces, &fz, n, &mut traces);
+        for (b, t) in blocks.iter().zip(&traces) {
+            let exact = b[0][0] + b[1][1] + b[2][2];
+            assert!(exact > 0.0);
+            assert!((t - exact).abs() < 1e-12 * exact, "{t} against {exact}");
+        }
+    }
+
+    /// The early stop never stops a solve that the preconditioned test would go on with: from
+    /// warm starts at a range of distances from the solution, whenever the solve returns
+    /// without an iteration, the exact relative residual in the preconditioner's norm is
+    /// within the tolerance, and the move is the start unchanged. The near starts take the
+    /// early stop, the far ones iterate.
+    #[test]
+    fn self_mobility_early_stop_implies_the_preconditioned_stop() {
+        let (mesh, reference, x) = deformed(7);
+        let n = x.len();
+        let mobility: Vec<f64> = (0..n)
+            .map(|i| 0.2 + 0.6 * ((i * 7) % 11) as f64 / 10.0)
+            .collect();
+        let (u, phi) = (random_field(n, 8), random_field(n, 9));
+        let (gain, relax, tol) = (0.3, 0.02, 1e-4);
+        let mut s = Scratch::default();
+        let solve = |dx: &mut Vec<[f64; 3]>, tol: f64, s: &mut Scratch| {
+            solve_move(
+                &reference,
+                &mesh.faces,
+                None,
+                &x,
+                gain,
+                relax,
+                &mobility,
+                &u,
+                &phi,
+                dx,
+                MAX_ITERATIONS,
+                tol,
+                s,
+            )
+        };
+        let mut exact = u.clone();
+        solve(&mut exact, 1e-13, &mut s);
+        // the preconditioned relative residual of a start, computed here independently
+        let mut fz = Vec::new();
+        freeze(&reference, &mesh.faces, &x, &mut fz);
+        let mut blocks = vec![[[0.0; 3]; 3]; n];
+        diagonal_blocks(&reference, &mesh.faces, &fz, &mut blocks);
+        let pinv: Vec<[[f64; 3]; 3]> = blocks
+            .iter()
+            .zip(&mobility)
+            .map(|(b, m)| {
+                inverse3(std::array::from_fn(|i| {
+                    std::array::from_fn(|j| gain * b[i][j] + if i == j { 1.0 / m } else { 0.0 })
+                }))
+            })
+            .collect();
+        let precond_residual = |start: &[[f64; 3]]| {
+            let mut k = vec![[0.0; 3]; n];
+            tangent_apply(&reference, &mesh.faces, &fz, start, &mut k);
+            let (mut rz, mut bb) = (0.0, 0.0);
+            for i in 0..n {
+                let b: [f64; 3] =
+                    std::array::from_fn(|a| u[i][a] / mobility[i] - relax * phi[i][a]);
+                let r: [f64; 3] =
+                    std::array::from_fn(|a| b[a] - start[i][a] / mobility[i] - gain * k[i][a]);
+                let (pr, pb) = (mul3(&pinv[i], r), mul3(&pinv[i], b));
+                rz += r[0] * pr[0] + r[1] * pr[1] + r[2] * pr[2];
+                bb += b[0] * pb[0] + b[1] * pb[1] + b[2] * pb[2];
+            }
+            (rz / bb).sqrt()
+        };
+        let (mut early, mut iterated) = (0, 0);
+        for (k, scale) in [1e-9, 1e-7, 1e-6, 1e-5, 3e-5, 1e-4, 1e-3, 1e-2]
+            .into_iter()
+            .enumerate()
+        {
+            let noise = random_field(n, 30 + k as u64);
+            let start: Vec<[f64; 3]> = exact
+                .iter()
+                .zip(&noise)
+                .map(|(e, w)| std::array::from_fn(|a| e[a] + scale * w[a]))
+                .collect();
+            let mut dx = start.clone();
+            let st = solve(&mut dx, tol, &mut s);
+            if st.iterations == 0 {
+                early += 1;
+                assert_eq!(dx, start, "a solve without iterations moved the start");
+                let rel = precond_residual(&start);
+                assert!(
+                    rel <= tol,
+                    "stopped early at residual {rel} (scale {scale})"
+                );
+                assert!(st.residual >= rel, "{} is no bound of {rel}", st.residual);
+            } else {
+                iterated += 1;
+            }
+        }
+        assert!(
+            early >= 2 && iterated >= 2,
+            "early {early}, iterated {iterated}"
+        );
     }
 
     /// K is symmetric and positive semi-definite, and rigid motions (translations,

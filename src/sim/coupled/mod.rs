@@ -87,6 +87,8 @@ pub struct State {
     /// what `bench --config` reports).
     pub move_iterations: u64,
     pub move_solves: u64,
+    /// Capsule solves that the bounds stopped before the preconditioner was formed.
+    pub move_early_stops: u64,
 }
 
 /// How one body (a decomposition, a device) carries out the phases of [`Coupled::step`] on a
@@ -226,6 +228,7 @@ impl Coupled {
             max_move_iterations: 0,
             move_iterations: 0,
             move_solves: 0,
+            move_early_stops: 0,
         };
         Self {
             state,
@@ -379,7 +382,7 @@ impl State {
                     .zip(self.capsules.positions())
                     .with_min_len(4096)
                     .for_each(|(m, p)| *m = scale * kernel.self_weight(*p));
-                let (it, total) = self.capsules.self_mobility_moves(
+                let (it, total, early) = self.capsules.self_mobility_moves(
                     1.0,
                     &self.mobility,
                     &self.velocities,
@@ -390,6 +393,7 @@ impl State {
                 self.max_move_iterations = self.max_move_iterations.max(it);
                 self.move_iterations += total;
                 self.move_solves += self.capsules.len() as u64;
+                self.move_early_stops += early;
                 std::mem::swap(&mut self.velocities, &mut self.displacement);
             }
         }
