@@ -149,6 +149,60 @@ pub fn freeze_lanes(frozen: &[FrozenFace], out: &mut Vec<FrozenLanes>) {
     }));
 }
 
+/// [`freeze`] and [`freeze_lanes`] in one pass, `LANES` faces at a time as in the force
+/// pass (bitwise the same lanes: each lane does the scalar operations of its face), and the
+/// traces of K's diagonal blocks (Σ_faces∋k 3 A0 J g·C⁻¹g, summed in face order) for the solve's
+/// early stop.
+pub fn freeze_lanes_with_traces(
+    reference: &Reference,
+    faces: &[[u32; 3]],
+    x: &[[f64; 3]],
+    frozen: &mut Vec<FrozenLanes>,
+    traces: &mut Vec<f64>,
+) {
+    frozen.clear();
+    traces.clear();
+    traces.resize(x.len(), 0.0);
+    for b in 0..faces.len().div_ceil(LANES) {
+        let (fs, m) = block_faces(faces, b);
+        let r = reference.lanes_of(b);
+        let f = deformation_gradient(&corner_lanes(x, &fs), &r);
+        let c = super::law::cauchy_green(&f);
+        let (ci, j) = (c.inverse(), c.det().sqrt());
+        let t = face_traces(ci, j, &r);
+        for (l, face) in fs.iter().enumerate().take(m) {
+            for k in 0..3 {
+                traces[face[k] as usize] += t[k].0[l];
+            }
+        }
+        frozen.push(FrozenLanes { f, ci, j });
+    }
+}
+
+/// The scalar faces of lane-frozen faces (for the full path's preconditioner).
+fn unfreeze_lanes(frozen: &[FrozenLanes], n_faces: usize, out: &mut Vec<FrozenFace>) {
+    out.clear();
+    out.extend((0..n_faces).map(|i| {
+        let (z, l) = (&frozen[i / LANES], i % LANES);
+        FrozenFace {
+            f: std::array::from_fn(|a| std::array::from_fn(|k| z.f[a][k].0[l])),
+            ci: Sym2::new(z.ci.xx.0[l], z.ci.xy.0[l], z.ci.yy.0[l]),
+            j: z.j.0[l],
+        }
+    }));
+}
+
+/// One face's terms 3 A0 J g·C⁻¹g of its corners' traces tr K_kk (the derivation is at
+/// `diagonal_traces`).
+#[inline(always)]
+fn face_traces<T: Real>(ci: Sym2<T>, j: T, r: &FaceRef<T>) -> [T; 3] {
+    let w = T::splat(3.0) * r.a0 * j;
+    std::array::from_fn(|k| {
+        let g = r.grad[k];
+        w * (g[0] * (ci.xx * g[0] + ci.xy * g[1]) + g[1] * (ci.xy * g[0] + ci.yy * g[1]))
+    })
+}
+
 /// Entry (k, l) of FᵀδF (a function, not a closure, so that it is always inlined).
 #[inline(always)]
 fn ft_df<T: Real>(f: &Mat32<T>, df: &Mat32<T>, k: usize, l: usize) -> T {
@@ -276,6 +330,7 @@ fn diagonal_blocks(
 /// The traces of K's diagonal blocks, tr K_kk = Σ_faces∋k A0 J (2 g·h + |v|²) =
 /// Σ A0 J · 3 g·C⁻¹g (in [`diagonal_blocks`]' notation: tr P = tr(C⁻¹C) = 2 on the tangent
 /// plane, and |v|² = hᵀC h = g·h), for the bounds of the solve's early stop.
+#[cfg(test)]
 fn diagonal_traces(
     reference: &Reference,
     faces: &[[u32; 3]],
@@ -286,12 +341,9 @@ fn diagonal_traces(
     out.clear();
     out.resize(n, 0.0);
     for ((f, r), fz) in faces.iter().zip(&reference.faces).zip(frozen) {
-        let ci = fz.ci;
-        let w = 3.0 * r.a0 * fz.j;
+        let t = face_traces(fz.ci, fz.j, r);
         for k in 0..3 {
-            let g = r.grad[k];
-            let gh = g[0] * (ci.xx * g[0] + ci.xy * g[1]) + g[1] * (ci.xy * g[0] + ci.yy * g[1]);
-            out[f[k] as usize] += w * gh;
+            out[f[k] as usize] += t[k];
         }
     }
 }
@@ -360,8 +412,7 @@ pub fn solve_move(
     s: &mut Scratch,
 ) -> SolveStats {
     let n = x.len();
-    freeze(reference, faces, x, &mut s.frozen);
-    freeze_lanes(&s.frozen, &mut s.frozen_lanes);
+    freeze_lanes_with_traces(reference, faces, x, &mut s.frozen_lanes, &mut s.trace);
     let hinges = &reference.hinges;
     if let Some((w, c)) = hinge {
         super::hinge_viscosity::freeze(hinges, w, c, x, &mut s.hinges);
@@ -394,7 +445,6 @@ pub fn solve_move(
     // exact test below would have stopped before the first iteration too, so the move is
     // bitwise the one of the full path.
     if !with_hinges && gain >= 0.0 && max_iterations > 0 {
-        diagonal_traces(reference, faces, &s.frozen, n, &mut s.trace);
         let (mut r_up, mut b_low) = (0.0, 0.0);
         for i in 0..n {
             let (r, b) = (s.r[i], rhs(i));
@@ -417,6 +467,7 @@ pub fn solve_move(
     // block-Jacobi preconditioner P_i = I/m_i + G K_ii
     s.pinv.clear();
     s.pinv.resize(n, [[0.0; 3]; 3]);
+    unfreeze_lanes(&s.frozen_lanes, faces.len(), &mut s.frozen);
     diagonal_blocks(reference, faces, &s.frozen, &mut s.pinv);
     if with_hinges {
         super::hinge_viscosity::diagonal_add(hinges, &s.hinges, &mut s.pinv);
@@ -689,6 +740,39 @@ mod tests {
             let exact = b[0][0] + b[1][1] + b[2][2];
             assert!(exact > 0.0);
             assert!((t - exact).abs() < 1e-12 * exact, "{t} against {exact}");
+        }
+    }
+
+    /// The solve's one-pass lane freeze is bitwise the scalar freeze put into lanes, its
+    /// traces bitwise the scalar traces, and the faces read back from the lanes bitwise the
+    /// scalar faces (a face count that is not a multiple of the lanes, so that the padding of
+    /// the last block is exercised too).
+    #[test]
+    fn self_mobility_lane_freeze_is_bitwise_the_scalar_one() {
+        let (mesh, reference, x) = deformed(7);
+        let n = x.len();
+        assert_ne!(mesh.faces.len() % LANES, 0);
+        let (mut fz, mut fl) = (Vec::new(), Vec::new());
+        freeze(&reference, &mesh.faces, &x, &mut fz);
+        freeze_lanes(&fz, &mut fl);
+        let (mut direct, mut traces) = (Vec::new(), Vec::new());
+        freeze_lanes_with_traces(&reference, &mesh.faces, &x, &mut direct, &mut traces);
+        assert_eq!(fl.len(), direct.len());
+        for (a, b) in fl.iter().zip(&direct) {
+            assert_eq!(a.f, b.f);
+            assert_eq!((a.ci.xx, a.ci.xy, a.ci.yy), (b.ci.xx, b.ci.xy, b.ci.yy));
+            assert_eq!(a.j, b.j);
+        }
+        let mut scalar_traces = Vec::new();
+        diagonal_traces(&reference, &mesh.faces, &fz, n, &mut scalar_traces);
+        assert_eq!(traces, scalar_traces);
+        let mut back = Vec::new();
+        unfreeze_lanes(&direct, mesh.faces.len(), &mut back);
+        assert_eq!(back.len(), fz.len());
+        for (a, b) in back.iter().zip(&fz) {
+            assert_eq!(a.f, b.f);
+            assert_eq!((a.ci.xx, a.ci.xy, a.ci.yy), (b.ci.xx, b.ci.xy, b.ci.yy));
+            assert_eq!(a.j, b.j);
         }
     }
 
