@@ -351,8 +351,7 @@ pub fn bench_coupled(
         sys.step()?;
     }
     sys.times = Default::default();
-    let (iterations0, solves0, early0) =
-        (sys.move_iterations, sys.move_solves, sys.move_early_stops);
+    let moves0 = sys.move_stats;
     sys.fluid.finish();
     let t = Instant::now();
     for _ in 0..steps {
@@ -377,7 +376,8 @@ pub fn bench_coupled(
         Some(c) => c.all_gather(&mine),
         None => vec![mine.to_vec()],
     };
-    let solves = sys.move_solves - solves0;
+    let moves = sys.move_stats;
+    let solves = moves.solves - moves0.solves;
     let per_solve = |v: u64| {
         if solves > 0 {
             v as f64 / solves as f64
@@ -385,9 +385,9 @@ pub fn bench_coupled(
             0.0
         }
     };
-    let move_iterations_mean = per_solve(sys.move_iterations - iterations0);
-    let move_early_stop_share = per_solve(sys.move_early_stops - early0);
-    let move_iterations_max = sys.max_move_iterations;
+    let move_iterations_mean = per_solve(moves.iterations - moves0.iterations);
+    let move_early_stop_share = per_solve(moves.early_stops - moves0.early_stops);
+    let move_iterations_max = moves.max_iterations;
     let ghosts = sys.ghost_nodes_per_step();
     let migrated = sys.migrated();
     let owned_nodes = sys.capsules.num_nodes();

@@ -212,7 +212,7 @@ mod at_rest {
         }
         Outcome {
             roughness: out,
-            iterations: sys.max_move_iterations,
+            iterations: sys.move_stats.max_iterations,
             e_m: c.spring * k_s,
         }
     }

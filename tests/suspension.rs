@@ -333,7 +333,8 @@ fn dense_suspension_is_thread_independent_and_stays_apart() {
 /// kernel, the default k_V, the automatic spring (t_M γ̇ = 0.05) and the volume constraint,
 /// without an overlap, NaN or a volume error above 0.5 %. 60 000 coupled steps: about 35 min
 /// on one free core. Re 0.05 stands in for the paper's 0.01 here because the two agree to
-/// 0.2 % in ⟨D⟩ and μ_r over the first 5 t* (the test below runs those at Re 0.01).
+/// 0.12 % in ⟨D⟩ and 0.2 % in μ_r at 5 t* (the test below runs those 5 t* at Re 0.01); during
+/// the first 2 t* Re 0.05 is up to 12 % high in ⟨D⟩ (docs/validation.md §7).
 ///
 /// Before the two-step mean of the viscous move (docs/validation.md §7) this case stopped by
 /// the face mode at 1.7–1.95 t* (5.1 t* with the 3-point kernel, 5.65 t* at scale 256).

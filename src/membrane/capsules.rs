@@ -427,9 +427,8 @@ impl Capsules {
     /// viscous forces, solves (M⁻¹ + G K) Δx = M⁻¹ u − (1 − a) φ_v per capsule into `dx`, and
     /// removes the volume change of the slip Δx − u ([`super::self_mobility::remove_volume_slip`]).
     /// Parallel over capsules, each solved alone, so the result does not depend on the number
-    /// of threads. Returns the most iterations any capsule took, their sum over the capsules
-    /// and how many capsules stopped early ([`super::self_mobility::SolveStats::early_stop`]).
-    /// Without membrane viscosity `dx` = `u`.
+    /// of threads. Returns the counts of the capsules' solves. Without membrane viscosity
+    /// `dx` = `u`.
     pub fn self_mobility_moves(
         &mut self,
         dt: f64,
@@ -438,11 +437,12 @@ impl Capsules {
         dx: &mut [[f64; 3]],
         max_iterations: usize,
         tolerance: f64,
-    ) -> (usize, u64, u64) {
+    ) -> super::self_mobility::MoveStats {
+        use super::self_mobility::MoveStats;
         let visc = self.model.viscosity;
         if !visc.is_active() {
             dx.copy_from_slice(u);
-            return (0, 0, 0);
+            return MoveStats::default();
         }
         let (gain, relax) = (visc.gain(dt), 1.0 - visc.decay(dt));
         let hinge_c = self.model.hinge_c;
@@ -491,14 +491,10 @@ impl Capsules {
                     for ((si, di), ui) in slip.iter_mut().zip(d.iter()).zip(u) {
                         *si = std::array::from_fn(|a| di[a] - ui[a]);
                     }
-                    (
-                        st.iterations,
-                        st.iterations as u64,
-                        u64::from(st.early_stop),
-                    )
+                    MoveStats::of(&st)
                 },
             )
-            .reduce(|| (0, 0, 0), |a, b| (a.0.max(b.0), a.1 + b.1, a.2 + b.2))
+            .reduce(MoveStats::default, MoveStats::merge)
     }
 
     /// Corrects the node displacements `dx` of every capsule so that each keeps its

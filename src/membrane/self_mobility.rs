@@ -93,6 +93,41 @@ pub struct SolveStats {
     pub early_stop: bool,
 }
 
+/// What semi-implicit moves did, summed over capsule solves (one per capsule and step).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MoveStats {
+    /// Capsule solves.
+    pub solves: u64,
+    /// Conjugate-gradient iterations, summed over the solves.
+    pub iterations: u64,
+    /// Most iterations of any one solve.
+    pub max_iterations: usize,
+    /// Solves that the bounds stopped at the warm start ([`SolveStats::early_stop`]).
+    pub early_stops: u64,
+}
+
+impl MoveStats {
+    /// One solve's counts.
+    pub fn of(st: &SolveStats) -> Self {
+        MoveStats {
+            solves: 1,
+            iterations: st.iterations as u64,
+            max_iterations: st.iterations,
+            early_stops: u64::from(st.early_stop),
+        }
+    }
+
+    /// The counts of both.
+    pub fn merge(self, o: Self) -> Self {
+        MoveStats {
+            solves: self.solves + o.solves,
+            iterations: self.iterations + o.iterations,
+            max_iterations: self.max_iterations.max(o.max_iterations),
+            early_stops: self.early_stops + o.early_stops,
+        }
+    }
+}
+
 /// Default relative residual (in the preconditioner's norm, relative to the right-hand side)
 /// at which the solve stops. The right-hand side is dominated by M⁻¹ u Δt, which the
 /// explicit start already meets, so this bounds the error of the slip against the whole

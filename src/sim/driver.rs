@@ -573,13 +573,9 @@ pub fn checkpoint_config(
     opts: &RunOptions,
 ) -> Result<crate::config::Loaded> {
     ck.config = collision_of_older_checkpoints(&ck.config)?;
-    let asked_steps = match length {
-        Some(RunLength::Steps(n)) => Some(n),
-        _ => None,
-    };
-    let length = match length {
-        Some(RunLength::Steps(n)) => Some(steps_as_length(&ck.config, path, n)?),
-        other => other,
+    let (length, asked_steps) = match length {
+        Some(RunLength::Steps(n)) => (Some(steps_as_length(&ck.config, path, n)?), Some(n)),
+        other => (other, None),
     };
     if let Some(length) = length {
         ck.config = extend_config(&ck.config, length)?;

@@ -22,7 +22,7 @@ pub mod serial;
 use crate::contact::{ContactBox, ContactParams, ContactStats};
 use crate::ibm::KernelKind;
 use crate::ibm::{self, Grid, WallError};
-pub use crate::membrane::self_mobility::ViscousMove;
+pub use crate::membrane::self_mobility::{MoveStats, ViscousMove};
 use crate::membrane::Capsules;
 use crate::sim::stability::{check_nodes, node_outside, Instability, When};
 use crate::solver::FluidSolver;
@@ -80,15 +80,9 @@ pub struct State {
     /// Scratch of the semi-implicit move: self-mobility and displacement of every node held.
     mobility: Vec<f64>,
     displacement: Vec<[f64; 3]>,
-    /// Most conjugate-gradient iterations of a semi-implicit move so far.
-    pub max_move_iterations: usize,
-    /// Conjugate-gradient iterations of the semi-implicit moves so far, summed over the
-    /// capsules held, and the number of capsule solves they took (their mean per solve is
-    /// what `bench --config` reports).
-    pub move_iterations: u64,
-    pub move_solves: u64,
-    /// Capsule solves that the bounds stopped before the preconditioner was formed.
-    pub move_early_stops: u64,
+    /// What the semi-implicit moves of the capsules held did so far (solves, iterations, the
+    /// most of one solve, early stops; `bench --config` reports them).
+    pub move_stats: MoveStats,
 }
 
 /// How one body (a decomposition, a device) carries out the phases of [`Coupled::step`] on a
@@ -225,10 +219,7 @@ impl Coupled {
             volume_constraint: false,
             mobility: Vec::new(),
             displacement: Vec::new(),
-            max_move_iterations: 0,
-            move_iterations: 0,
-            move_solves: 0,
-            move_early_stops: 0,
+            move_stats: MoveStats::default(),
         };
         Self {
             state,
@@ -382,7 +373,7 @@ impl State {
                     .zip(self.capsules.positions())
                     .with_min_len(4096)
                     .for_each(|(m, p)| *m = scale * kernel.self_weight(*p));
-                let (it, total, early) = self.capsules.self_mobility_moves(
+                let stats = self.capsules.self_mobility_moves(
                     1.0,
                     &self.mobility,
                     &self.velocities,
@@ -390,10 +381,7 @@ impl State {
                     iterations,
                     tolerance,
                 );
-                self.max_move_iterations = self.max_move_iterations.max(it);
-                self.move_iterations += total;
-                self.move_solves += self.capsules.len() as u64;
-                self.move_early_stops += early;
+                self.move_stats = self.move_stats.merge(stats);
                 std::mem::swap(&mut self.velocities, &mut self.displacement);
             }
         }
