@@ -77,12 +77,19 @@ impl KernelKind {
     /// force spread from p comes back when the velocity is read at p with the same kernel
     /// (between 1/8 and 1 for the two-point kernel).
     pub fn self_weight(self, p: [f64; 3]) -> f64 {
-        p.iter()
-            .map(|&x| {
-                let s = self.stencil(x);
-                s.weights[..s.width].iter().map(|w| w * w).sum::<f64>()
-            })
-            .product()
+        /// Π_axes Σ_k φ_k² with the kernel's stencil unrolled ([`Delta::stencil`]: the
+        /// weights of [`KernelKind::stencil`] bit for bit, summed in the same order).
+        #[inline(always)]
+        fn of<K: Delta<W>, const W: usize>(p: [f64; 3]) -> f64 {
+            p.iter()
+                .map(|&x| K::stencil(x).1.iter().map(|w| w * w).sum::<f64>())
+                .product()
+        }
+        match self {
+            KernelKind::TwoPoint => of::<TwoPoint, 2>(p),
+            KernelKind::Peskin3 => of::<Peskin3, 3>(p),
+            KernelKind::Peskin4 => of::<Peskin4, 4>(p),
+        }
     }
 
     /// The 1D stencil of a point at coordinate x.
@@ -236,6 +243,34 @@ mod tests {
     use super::*;
 
     const ALL: [KernelKind; 3] = KernelKind::ALL;
+
+    /// The unrolled self-weight is bitwise Π_axes Σ_k φ_k² over [`KernelKind::stencil`]'s
+    /// weights, at points off, on and half-way between lattice nodes, negative ones included.
+    #[test]
+    fn the_self_weight_is_bitwise_the_stencils_sum_of_squares() {
+        for kind in ALL {
+            for i in 0..500 {
+                let t = i as f64;
+                let p = [
+                    -37.25 + 0.173 * t,
+                    (0.5 * t).floor() + 0.5 * (i % 2) as f64,
+                    5.0 + (1.7 * t).sin() * 20.0,
+                ];
+                let direct: f64 = p
+                    .iter()
+                    .map(|&x| {
+                        let s = kind.stencil(x);
+                        s.weights[..s.width].iter().map(|w| w * w).sum::<f64>()
+                    })
+                    .product();
+                assert_eq!(
+                    kind.self_weight(p).to_bits(),
+                    direct.to_bits(),
+                    "{kind:?} {p:?}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn the_fast_wrap_is_the_euclidean_remainder() {

@@ -480,14 +480,7 @@ impl Capsules {
                         tolerance,
                         s,
                     );
-                    super::self_mobility::remove_volume_slip(
-                        &tpl.mesh.faces,
-                        x,
-                        u,
-                        d,
-                        &mut s.grad,
-                        &mut s.moved,
-                    );
+                    super::self_mobility::project_volume_slip(&s.grad, u, d);
                     for ((si, di), ui) in slip.iter_mut().zip(d.iter()).zip(u) {
                         *si = std::array::from_fn(|a| di[a] - ui[a]);
                     }

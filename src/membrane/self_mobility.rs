@@ -50,7 +50,7 @@
 use super::law::{deformation_gradient, pk1, pk1_to_nodal_forces};
 use super::mesh::{block_faces, corner_lanes, corners};
 use super::reference::{FaceRef, Reference};
-use super::tensor::{Lanes, Mat32, Real, Sym2, LANES};
+use super::tensor::{cross, scale3, sub3, Lanes, Mat32, Real, Sym2, LANES};
 
 /// How nodes move when the membrane is viscous.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -136,6 +136,12 @@ impl MoveStats {
 /// t_L by 0.03 %; the dense φ = 0.25 test is unchanged to its printed digits; the move
 /// costs 131 ms instead of 400 ms per step at φ = 0.4, Bq = 50 (128³, 400 capsules).
 pub const TOLERANCE: f64 = 1e-4;
+/// How far inside the exact stop the early stop's bounds must be. Both sides of the exact
+/// test, r·P⁻¹r and b·P⁻¹b, are sums of n positive terms, each from a 3×3 inverse of a
+/// well-conditioned block (I/m_i dominates), so each is computed to a relative n·ε ≈ 10⁻¹³
+/// for n ≈ 10³ nodes; 10⁻⁶ leaves seven orders of magnitude for that. (A factor 2 until
+/// 2026-12-24; the same moves, with more early stops.)
+pub const EARLY_STOP_MARGIN: f64 = 1.0 - 1e-6;
 /// Default most iterations per solve.
 pub const MAX_ITERATIONS: usize = 200;
 
@@ -187,8 +193,9 @@ pub fn freeze_lanes(frozen: &[FrozenFace], out: &mut Vec<FrozenLanes>) {
 /// [`freeze`] and [`freeze_lanes`] in one pass, `LANES` faces at a time as in the force
 /// pass (bitwise the same lanes: each lane does the scalar operations of its face), and the
 /// traces of K's diagonal blocks (Σ_faces∋k 3 A0 J g·C⁻¹g, summed in face order) for the solve's
-/// early stop.
-pub fn freeze_lanes_with_traces(
+/// early stop. (The solve does this inside [`start_pass`].)
+#[cfg(test)]
+fn freeze_lanes_with_traces(
     reference: &Reference,
     faces: &[[u32; 3]],
     x: &[[f64; 3]],
@@ -208,6 +215,72 @@ pub fn freeze_lanes_with_traces(
         for (l, face) in fs.iter().enumerate().take(m) {
             for k in 0..3 {
                 traces[face[k] as usize] += t[k].0[l];
+            }
+        }
+        frozen.push(FrozenLanes { f, ci, j });
+    }
+}
+
+/// The start of a solve in one pass over the faces, `LANES` at a time: the faces frozen at `x`
+/// and the traces of K's diagonal blocks (Σ_faces∋k 3 A0 J g·C⁻¹g, summed in face order, for
+/// the early stop), `kw` = K `w` for those faces (as
+/// [`tangent_apply_lanes`]), and `grad` = ∂V/∂x at the explicitly moved nodes x + `u` about the
+/// first of them (as [`super::volume::add_volume_gradient`] with coefficient 1, for the slip's
+/// volume projection). Bitwise those three passes, as every lane does its face's scalar
+/// operations and the nodal sums run in the same face and corner order; it reads each face's
+/// corners and reference once instead of three times.
+#[allow(clippy::too_many_arguments)]
+pub fn start_pass(
+    reference: &Reference,
+    faces: &[[u32; 3]],
+    x: &[[f64; 3]],
+    u: &[[f64; 3]],
+    w: &[[f64; 3]],
+    frozen: &mut Vec<FrozenLanes>,
+    traces: &mut Vec<f64>,
+    kw: &mut [[f64; 3]],
+    grad: &mut Vec<[f64; 3]>,
+) {
+    let n = x.len();
+    frozen.clear();
+    traces.clear();
+    traces.resize(n, 0.0);
+    grad.clear();
+    grad.resize(n, [0.0; 3]);
+    kw.iter_mut().for_each(|o| *o = [0.0; 3]);
+    if n == 0 {
+        return;
+    }
+    let o: [Lanes; 3] = std::array::from_fn(|d| Lanes::splat(x[0][d] + u[0][d]));
+    let sixth = Lanes::splat(1.0 / 6.0);
+    for b in 0..faces.len().div_ceil(LANES) {
+        let (fs, m) = block_faces(faces, b);
+        let r = reference.lanes_of(b);
+        let xl = corner_lanes(x, &fs);
+        let f = deformation_gradient(&xl, &r);
+        let c = super::law::cauchy_green(&f);
+        let (ci, j) = (c.inverse(), c.det().sqrt());
+        let t = face_traces(ci, j, &r);
+        let df = deformation_gradient(&corner_lanes(w, &fs), &r);
+        let phi = tangent_face(&f, ci, j, &df, &r);
+        let ul = corner_lanes(u, &fs);
+        let mv: [[Lanes; 3]; 3] =
+            std::array::from_fn(|k| std::array::from_fn(|d| xl[k][d] + ul[k][d]));
+        let (a0, b0, c0) = (sub3(mv[0], o), sub3(mv[1], o), sub3(mv[2], o));
+        let g = [cross(b0, c0), cross(c0, a0), cross(a0, b0)].map(|v| scale3(v, sixth));
+        for (l, face) in fs.iter().enumerate().take(m) {
+            for k in 0..3 {
+                let i = face[k] as usize;
+                traces[i] += t[k].0[l];
+                let q = &mut kw[i];
+                // K w = −δφ
+                q[0] -= phi[k][0].0[l];
+                q[1] -= phi[k][1].0[l];
+                q[2] -= phi[k][2].0[l];
+                let gi = &mut grad[i];
+                gi[0] += g[k][0].0[l];
+                gi[1] += g[k][1].0[l];
+                gi[2] += g[k][2].0[l];
             }
         }
         frozen.push(FrozenLanes { f, ci, j });
@@ -419,9 +492,8 @@ pub struct Scratch {
     pinv: Vec<[[f64; 3]; 3]>,
     /// tr K_ii, for the early stop's bounds.
     trace: Vec<f64>,
-    /// The volume gradient and moved positions of [`remove_volume_slip`].
+    /// The volume gradient at x + u of [`start_pass`], for [`project_volume_slip`].
     pub(super) grad: Vec<[f64; 3]>,
-    pub(super) moved: Vec<[f64; 3]>,
 }
 
 /// Solves (★) for one capsule: `dx` ← the node displacements of the step, from the interpolated
@@ -429,7 +501,8 @@ pub struct Scratch {
 /// `mobility` (> 0), the Maxwell gain G and relaxation 1 − a. On entry `dx` is the starting
 /// guess: `u` is the explicit move, `u` plus the last step's slip the warm start of a run
 /// ([`super::Capsules::self_mobility_moves`]), which leaves only the slip's change per step to
-/// the iterations.
+/// the iterations. On return `s.grad` holds the volume gradient at x + u for
+/// [`project_volume_slip`].
 #[allow(clippy::too_many_arguments)]
 pub fn solve_move(
     reference: &Reference,
@@ -447,19 +520,28 @@ pub fn solve_move(
     s: &mut Scratch,
 ) -> SolveStats {
     let n = x.len();
-    freeze_lanes_with_traces(reference, faces, x, &mut s.frozen_lanes, &mut s.trace);
+    // r is written whole below and q by the start pass; z and p only on the full path
+    s.r.resize(n, [0.0; 3]);
+    s.q.resize(n, [0.0; 3]);
+    // b = M⁻¹ u − (1 − a) φ_v ; x0 = dx as given (u plus a guess of the slip δ = x0 − u)
+    //   ⇒  r0 = b − A x0 = −(1 − a) φ_v − M⁻¹ δ − G K x0
+    // (the freeze, K x0 and the volume gradient of the slip's projection in one pass)
+    start_pass(
+        reference,
+        faces,
+        x,
+        u,
+        dx,
+        &mut s.frozen_lanes,
+        &mut s.trace,
+        &mut s.q,
+        &mut s.grad,
+    );
     let hinges = &reference.hinges;
     if let Some((w, c)) = hinge {
         super::hinge_viscosity::freeze(hinges, w, c, x, &mut s.hinges);
     }
     let with_hinges = hinge.is_some();
-    for v in [&mut s.r, &mut s.z, &mut s.p, &mut s.q] {
-        v.clear();
-        v.resize(n, [0.0; 3]);
-    }
-    // b = M⁻¹ u − (1 − a) φ_v ; x0 = dx as given (u plus a guess of the slip δ = x0 − u)
-    //   ⇒  r0 = b − A x0 = −(1 − a) φ_v − M⁻¹ δ − G K x0
-    tangent_apply_lanes(reference, faces, &s.frozen_lanes, dx, &mut s.q);
     if with_hinges {
         super::hinge_viscosity::tangent_add(hinges, &s.hinges, dx, &mut s.q);
     }
@@ -475,19 +557,23 @@ pub fn solve_move(
     // Most steps the warm start already meets the tolerance (docs/validation.md §7, the
     // cost). That is decided here without the preconditioner where bounds allow: with
     // P_i = I/m_i + G K_ii and K_ii positive semi-definite, P_i⁻¹ ≤ m_i I and
-    // P_i⁻¹ ≥ I/(1/m_i + G tr K_ii), so r·P⁻¹r ≤ Σ m_i |r_i|² and b·P⁻¹b ≥ Σ |b_i|²/(1/m_i +
-    // G tr K_ii). Where those bounds meet the stop (with a factor 2 against round-off), the
-    // exact test below would have stopped before the first iteration too, so the move is
-    // bitwise the one of the full path.
+    // P_i⁻¹ ≥ I/(1/m_i + G λ_max(K_ii)), with λ_max(K_ii) ≤ ⅔ tr K_ii (each face's block
+    // A0 J ((g·h) P + v vᵀ) has the eigenvalues 2 g·h, g·h and 0, as |v|² = g·h and v lies
+    // in the tangent plane; the largest eigenvalue of a sum is at most the sum of the
+    // largest), so r·P⁻¹r ≤ Σ m_i |r_i|² and b·P⁻¹b ≥ Σ |b_i|²/(1/m_i + ⅔ G tr K_ii). Where
+    // those bounds meet the stop with [`EARLY_STOP_MARGIN`], the exact test below would have
+    // stopped before the first iteration too, so the move is bitwise the one of the full
+    // path.
     if !with_hinges && gain >= 0.0 && max_iterations > 0 {
         let (mut r_up, mut b_low) = (0.0, 0.0);
+        let g_max = gain * (2.0 / 3.0);
         for i in 0..n {
             let (r, b) = (s.r[i], rhs(i));
             r_up += mobility[i] * (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]);
-            b_low +=
-                (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]) / (1.0 / mobility[i] + gain * s.trace[i]);
+            b_low += (b[0] * b[0] + b[1] * b[1] + b[2] * b[2])
+                / (1.0 / mobility[i] + g_max * s.trace[i]);
         }
-        if r_up <= 0.5 * tolerance * tolerance * b_low {
+        if r_up <= EARLY_STOP_MARGIN * tolerance * tolerance * b_low {
             return SolveStats {
                 iterations: 0,
                 residual: if b_low > 0.0 {
@@ -499,6 +585,8 @@ pub fn solve_move(
             };
         }
     }
+    s.z.resize(n, [0.0; 3]);
+    s.p.resize(n, [0.0; 3]);
     // block-Jacobi preconditioner P_i = I/m_i + G K_ii
     s.pinv.clear();
     s.pinv.resize(n, [[0.0; 3]; 3]);
@@ -587,6 +675,12 @@ pub fn remove_volume_slip(
     grad.clear();
     grad.resize(x.len(), [0.0; 3]);
     super::volume::add_volume_gradient(1.0, moved, faces, moved[0], grad);
+    project_volume_slip(grad, u, dx);
+}
+
+/// The projection of [`remove_volume_slip`] with the volume gradient `grad` at x + u Δt given
+/// (the solve leaves it in its scratch).
+pub fn project_volume_slip(grad: &[[f64; 3]], u: &[[f64; 3]], dx: &mut [[f64; 3]]) {
     let (mut num, mut den) = (0.0, 0.0);
     for ((g, d), v) in grad.iter().zip(dx.iter()).zip(u) {
         for a in 0..3 {
@@ -760,7 +854,8 @@ mod tests {
         }
     }
 
-    /// The traces of the early stop are those of the diagonal blocks, to round-off.
+    /// The traces of the early stop are those of the diagonal blocks, to round-off, and ⅔ of
+    /// each is an upper bound on its block's largest eigenvalue.
     #[test]
     fn self_mobility_diagonal_traces_are_the_blocks_traces() {
         let (mesh, reference, x) = deformed(11);
@@ -775,6 +870,13 @@ mod tests {
             let exact = b[0][0] + b[1][1] + b[2][2];
             assert!(exact > 0.0);
             assert!((t - exact).abs() < 1e-12 * exact, "{t} against {exact}");
+            // the early stop's bound on the largest eigenvalue
+            let m = nalgebra::Matrix3::from_fn(|i, j| b[i][j]);
+            let lmax = m.symmetric_eigenvalues().max();
+            assert!(
+                lmax > 0.0 && lmax <= (2.0 / 3.0) * t * (1.0 + 1e-12),
+                "{lmax} against ⅔ {t}"
+            );
         }
     }
 
@@ -809,6 +911,52 @@ mod tests {
             assert_eq!((a.ci.xx, a.ci.xy, a.ci.yy), (b.ci.xx, b.ci.xy, b.ci.yy));
             assert_eq!(a.j, b.j);
         }
+    }
+
+    /// The solve's one-pass start is bitwise its three passes: the lane freeze and traces,
+    /// the lane product K w and the volume gradient at x + u (a face count that is not a
+    /// multiple of the lanes).
+    #[test]
+    fn self_mobility_start_pass_is_bitwise_its_three_passes() {
+        let (mesh, reference, x) = deformed(5);
+        let n = x.len();
+        assert_ne!(mesh.faces.len() % LANES, 0);
+        let (u, w) = (random_field(n, 30), random_field(n, 31));
+        let (mut fl, mut traces) = (Vec::new(), Vec::new());
+        freeze_lanes_with_traces(&reference, &mesh.faces, &x, &mut fl, &mut traces);
+        let mut kw = vec![[0.0; 3]; n];
+        tangent_apply_lanes(&reference, &mesh.faces, &fl, &w, &mut kw);
+        let moved: Vec<[f64; 3]> = x
+            .iter()
+            .zip(&u)
+            .map(|(p, v)| [p[0] + v[0], p[1] + v[1], p[2] + v[2]])
+            .collect();
+        let mut grad = vec![[0.0; 3]; n];
+        crate::membrane::volume::add_volume_gradient(1.0, &moved, &mesh.faces, moved[0], &mut grad);
+        let (mut fl2, mut traces2, mut grad2) = (Vec::new(), Vec::new(), Vec::new());
+        let mut kw2 = vec![[1.0; 3]; n];
+        start_pass(
+            &reference,
+            &mesh.faces,
+            &x,
+            &u,
+            &w,
+            &mut fl2,
+            &mut traces2,
+            &mut kw2,
+            &mut grad2,
+        );
+        assert_eq!(fl.len(), fl2.len());
+        for (a, b) in fl.iter().zip(&fl2) {
+            assert_eq!(a.f, b.f);
+            assert_eq!((a.ci.xx, a.ci.xy, a.ci.yy), (b.ci.xx, b.ci.xy, b.ci.yy));
+            assert_eq!(a.j, b.j);
+        }
+        assert_eq!(traces, traces2);
+        assert!(kw.iter().flatten().any(|v| *v != 0.0));
+        assert_eq!(kw, kw2);
+        assert!(grad.iter().flatten().any(|v| *v != 0.0));
+        assert_eq!(grad, grad2);
     }
 
     /// The early stop never stops a solve that the preconditioned test would go on with: from
