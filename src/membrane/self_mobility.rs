@@ -136,11 +136,13 @@ impl MoveStats {
 /// t_L by 0.03 %; the dense φ = 0.25 test is unchanged to its printed digits; the move
 /// costs 131 ms instead of 400 ms per step at φ = 0.4, Bq = 50 (128³, 400 capsules).
 pub const TOLERANCE: f64 = 1e-4;
-/// How far inside the exact stop the early stop's bounds must be. Both sides of the exact
-/// test, r·P⁻¹r and b·P⁻¹b, are sums of n positive terms, each from a 3×3 inverse of a
-/// well-conditioned block (I/m_i dominates), so each is computed to a relative n·ε ≈ 10⁻¹³
-/// for n ≈ 10³ nodes; 10⁻⁶ leaves seven orders of magnitude for that. (A factor 2 until
-/// 2026-12-24; the same moves, with more early stops.)
+/// How far inside the exact stop the early stop's bounds must be. The bounds are sums of n
+/// positive terms, good to about n·ε ≈ 10⁻¹³ relative for n ≈ 10³ nodes. The exact test's
+/// r·P⁻¹r and b·P⁻¹b are sums of quadratic forms of the inverses of symmetric
+/// positive-definite 3×3 blocks, each good to about its condition number
+/// 1 + m_i G λ_max(K_ii) times ε: below 10⁻¹¹ relative for conditions up to 10⁴ (an
+/// estimate for the Kelvin–Voigt limit at Bq = 50 and R = 8, G = μ_m ≈ 67, m_i ≤ 1 and
+/// λ_max ≈ 10, gives about 7·10²). 10⁻⁶ leaves five orders of magnitude. (A factor 2 until 2026-12-24; the same moves, with more early stops.)
 pub const EARLY_STOP_MARGIN: f64 = 1.0 - 1e-6;
 /// Default most iterations per solve.
 pub const MAX_ITERATIONS: usize = 200;
