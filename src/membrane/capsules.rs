@@ -425,7 +425,7 @@ impl Capsules {
     /// The semi-implicit node displacements of one step ([`super::self_mobility`]): from the
     /// interpolated velocities `u`, the self-mobility `mobility` of every node and this step's
     /// viscous forces, solves (M⁻¹ + G K) Δx = M⁻¹ u − (1 − a) φ_v per capsule into `dx`, and
-    /// removes the volume change of the slip Δx − u ([`super::self_mobility::remove_volume_slip`]).
+    /// removes the volume change of the slip Δx − u ([`super::self_mobility::project_volume_slip`]).
     /// Parallel over capsules, each solved alone, so the result does not depend on the number
     /// of threads. Returns the counts of the capsules' solves. Without membrane viscosity
     /// `dx` = `u`.

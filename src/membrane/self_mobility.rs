@@ -142,7 +142,8 @@ pub const TOLERANCE: f64 = 1e-4;
 /// positive-definite 3×3 blocks, each good to about its condition number
 /// 1 + m_i G λ_max(K_ii) times ε: below 10⁻¹¹ relative for conditions up to 10⁴ (an
 /// estimate for the Kelvin–Voigt limit at Bq = 50 and R = 8, G = μ_m ≈ 67, m_i ≤ 1 and
-/// λ_max ≈ 10, gives about 7·10²). 10⁻⁶ leaves five orders of magnitude. (A factor 2 until 2026-12-24; the same moves, with more early stops.)
+/// λ_max ≈ 10, gives about 7·10²). 10⁻⁶ leaves five orders of magnitude. (A factor 2 until
+/// 2026-12-24; the same moves, with more early stops.)
 pub const EARLY_STOP_MARGIN: f64 = 1.0 - 1e-6;
 /// Default most iterations per solve.
 pub const MAX_ITERATIONS: usize = 200;
@@ -654,13 +655,10 @@ pub fn solve_move(
     }
 }
 
-/// Removes from the move's slip δ_i = Δx_i − u_i Δt its part along the volume gradient
-/// g_i = ∂V/∂x_i at the explicitly moved nodes x + u Δt: δ ← δ − (Σ g·δ / Σ g·g) g, so that
-/// the slip changes the enclosed volume of the explicit move by nothing to first order in δ
-/// (the interpolated velocity of the incompressible fluid keeps it to the interpolation's
-/// accuracy). Without it the slip of squeezed capsules in dense suspensions drifts their volume
-/// (docs/validation.md §6). `grad` and `moved` are scratch.
-pub fn remove_volume_slip(
+/// [`project_volume_slip`] with its own volume gradient at x + u Δt (`grad` and `moved` are
+/// scratch): the reference that the solve's [`start_pass`] gradient is checked against.
+#[cfg(test)]
+fn remove_volume_slip(
     faces: &[[u32; 3]],
     x: &[[f64; 3]],
     u: &[[f64; 3]],
@@ -680,8 +678,13 @@ pub fn remove_volume_slip(
     project_volume_slip(grad, u, dx);
 }
 
-/// The projection of [`remove_volume_slip`] with the volume gradient `grad` at x + u Δt given
-/// (the solve leaves it in its scratch).
+/// Removes from the move's slip δ_i = Δx_i − u_i Δt its part along the volume gradient
+/// g_i = ∂V/∂x_i at the explicitly moved nodes x + u Δt, given in `grad` (the solve's
+/// [`start_pass`] leaves it in its scratch): δ ← δ − (Σ g·δ / Σ g·g) g, so that the slip
+/// changes the enclosed volume of the explicit move by nothing to first order in δ (the
+/// interpolated velocity of the incompressible fluid keeps it to the interpolation's
+/// accuracy). Without it the slip of squeezed capsules in dense suspensions drifts their volume
+/// (docs/validation.md §6).
 pub fn project_volume_slip(grad: &[[f64; 3]], u: &[[f64; 3]], dx: &mut [[f64; 3]]) {
     let (mut num, mut den) = (0.0, 0.0);
     for ((g, d), v) in grad.iter().zip(dx.iter()).zip(u) {
