@@ -93,6 +93,16 @@ fn split_by<'a, T>(mut s: &'a mut [T], offsets: &[usize]) -> Vec<&'a mut [T]> {
     out
 }
 
+/// One node's two-step mean ([`Capsules::two_step_mean`]): `now` ← ½ (uⁿ + uⁿ⁻¹), `last` ←
+/// uⁿ (a node with no uⁿ⁻¹, marked +∞, keeps its uⁿ).
+#[inline]
+fn mean_of_two_steps((now, last): (&mut [f64; 3], &mut [f64; 3])) {
+    let n = *now;
+    let p = if last[0].is_finite() { *last } else { n };
+    *now = std::array::from_fn(|a| 0.5 * n[a] + 0.5 * p[a]);
+    *last = n;
+}
+
 /// Restores a per-node vector from a checkpoint's `src`: copied when it has one entry per node,
 /// every entry set to `none` when it is empty (a checkpoint from before the vector existed).
 fn restore_per_node(
@@ -159,6 +169,10 @@ pub struct Capsules {
     hinge_states: Vec<HingeState>,
     hinge_offsets: Vec<usize>,
     stats: Vec<CapsuleStats>,
+    /// Whether the last semi-implicit solve of each capsule went past the early stop: a guess
+    /// for the next one that changes only its cost (`keep_frozen` of
+    /// [`super::self_mobility::solve_move`]), so not part of a checkpoint.
+    full_path_last: Vec<bool>,
 }
 
 impl Capsules {
@@ -182,6 +196,7 @@ impl Capsules {
             hinge_states: Vec::new(),
             hinge_offsets: vec![0],
             stats: Vec::new(),
+            full_path_last: Vec::new(),
         })
     }
 
@@ -354,12 +369,7 @@ impl Capsules {
         u.par_iter_mut()
             .zip(self.last_interpolated.par_iter_mut())
             .with_min_len(4096)
-            .for_each(|(now, last)| {
-                let n = *now;
-                let p = if last[0].is_finite() { *last } else { n };
-                *now = std::array::from_fn(|a| 0.5 * n[a] + 0.5 * p[a]);
-                *last = n;
-            });
+            .for_each(mean_of_two_steps);
     }
     /// Per-capsule scalars from the last [`Capsules::compute_forces`].
     pub fn stats(&self) -> &[CapsuleStats] {
@@ -423,17 +433,22 @@ impl Capsules {
     }
 
     /// The semi-implicit node displacements of one step ([`super::self_mobility`]): from the
-    /// interpolated velocities `u`, the self-mobility `mobility` of every node and this step's
-    /// viscous forces, solves (M⁻¹ + G K) Δx = M⁻¹ u − (1 − a) φ_v per capsule into `dx`, and
-    /// removes the volume change of the slip Δx − u ([`super::self_mobility::project_volume_slip`]).
-    /// Parallel over capsules, each solved alone, so the result does not depend on the number
-    /// of threads. Returns the counts of the capsules' solves. Without membrane viscosity
-    /// `dx` = `u`.
+    /// interpolated velocities `u` (first replaced by their two-step mean,
+    /// [`Capsules::two_step_mean`], where `two_step_mean` says so), the self-mobility
+    /// `mobility(x)` of every node at x and this step's viscous forces, solves
+    /// (M⁻¹ + G K) Δx = M⁻¹ u − (1 − a) φ_v per capsule into `dx`, and removes the volume
+    /// change of the slip Δx − u ([`super::self_mobility::project_volume_slip`]). Parallel
+    /// over capsules, each solved alone, so the result does not depend on the number of
+    /// threads; the mean and the mobilities are taken capsule by capsule too, while the
+    /// capsule's nodes are in cache for its solve. Returns the counts of the capsules' solves.
+    /// Without membrane viscosity `dx` = `u` (and `u` is left as it is).
+    #[allow(clippy::too_many_arguments)]
     pub fn self_mobility_moves(
         &mut self,
         dt: f64,
-        mobility: &[f64],
-        u: &[[f64; 3]],
+        mobility: impl Fn([f64; 3]) -> f64 + Sync,
+        two_step_mean: bool,
+        u: &mut [[f64; 3]],
         dx: &mut [[f64; 3]],
         max_iterations: usize,
         tolerance: f64,
@@ -449,19 +464,34 @@ impl Capsules {
         let hinge = hinge_c > 0.0;
         let offs = &self.node_offsets;
         let ds = split_by(dx, offs);
+        let us = split_by(u, offs);
         let slips = split_by(&mut self.slip, offs);
+        let lasts = split_by(&mut self.last_interpolated, offs);
+        self.full_path_last
+            .resize(self.node_offsets.len() - 1, false);
         let (templates, template_of) = (&self.templates, &self.template_of);
         let (positions, viscous) = (&self.positions, &self.viscous);
         ds.into_par_iter()
+            .zip(us)
             .zip(slips)
+            .zip(lasts)
+            .zip(self.full_path_last.par_iter_mut())
             .enumerate()
             .map_init(
                 super::self_mobility::Scratch::default,
-                |s, (c, (d, slip))| {
+                |s, (c, ((((d, u), slip), last), full))| {
                     let r = offs[c]..offs[c + 1];
                     let tpl = &templates[template_of[c]];
                     let x = &positions[r.clone()];
-                    let u = &u[r.clone()];
+                    if two_step_mean {
+                        u.iter_mut()
+                            .zip(last.iter_mut())
+                            .for_each(mean_of_two_steps);
+                    }
+                    let u = &*u;
+                    let mut m = std::mem::take(&mut s.mobility);
+                    m.clear();
+                    m.extend(x.iter().map(|p| mobility(*p)));
                     for ((di, ui), si) in d.iter_mut().zip(u).zip(slip.iter()) {
                         *di = std::array::from_fn(|a| ui[a] + si[a]);
                     }
@@ -472,14 +502,17 @@ impl Capsules {
                         x,
                         gain,
                         relax,
-                        &mobility[r.clone()],
+                        &m,
                         u,
                         &viscous[r],
                         d,
                         max_iterations,
                         tolerance,
+                        *full,
                         s,
                     );
+                    s.mobility = m;
+                    *full = !st.early_stop;
                     super::self_mobility::project_volume_slip(&s.grad, u, d);
                     for ((si, di), ui) in slip.iter_mut().zip(d.iter()).zip(u) {
                         *si = std::array::from_fn(|a| di[a] - ui[a]);
@@ -798,6 +831,66 @@ mod tests {
         caps.add_capsule(t, [10.0; 3]).unwrap();
         caps.add_capsule(t, [20.0; 3]).unwrap();
         caps
+    }
+
+    /// The move takes the two-step mean capsule by capsule, inside its parallel loop: bitwise
+    /// what the separate pass over all nodes gave ([`Capsules::two_step_mean`], then the move
+    /// with the mean switched off), over three steps with the viscous forces of each, for 1
+    /// and 3 threads.
+    #[test]
+    fn the_move_takes_the_mean_as_the_separate_pass_did() {
+        let mut p = MembraneParams::skalak(0.01, 0.01);
+        p.mu_m = 0.5;
+        let build = || {
+            let mut caps = Capsules::new(p).unwrap();
+            let t = caps
+                .add_template(Mesh::icosphere(3, 3.0, [0.0; 3]).unwrap())
+                .unwrap();
+            caps.add_capsule(t, [10.0, 10.3, 9.6]).unwrap();
+            caps.add_capsule(t, [20.2, 19.9, 20.4]).unwrap();
+            caps
+        };
+        let mobility = |x: [f64; 3]| 0.3 + 0.1 * (x[0] + 2.0 * x[1] - x[2]).sin();
+        let run = |fused: bool, threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let mut caps = build();
+                let n = caps.num_nodes();
+                let mut out = Vec::new();
+                for k in 0..3 {
+                    caps.compute_forces(1.0);
+                    let mut u: Vec<[f64; 3]> = caps
+                        .positions()
+                        .iter()
+                        .map(|x| {
+                            let s = if k % 2 == 0 { 1.0 } else { 0.7 };
+                            [1e-3 * s * x[1], -2e-4 * x[2], 1e-4 * s]
+                        })
+                        .collect();
+                    let mut dx = vec![[0.0; 3]; n];
+                    let st = if fused {
+                        caps.self_mobility_moves(1.0, mobility, true, &mut u, &mut dx, 50, 1e-8)
+                    } else {
+                        caps.two_step_mean(&mut u);
+                        caps.self_mobility_moves(1.0, mobility, false, &mut u, &mut dx, 50, 1e-8)
+                    };
+                    assert!(st.iterations > 0);
+                    caps.positions_mut()
+                        .iter_mut()
+                        .zip(&dx)
+                        .for_each(|(x, d)| (0..3).for_each(|a| x[a] += d[a]));
+                    out.push((u, dx));
+                }
+                out
+            })
+        };
+        let reference = run(false, 1);
+        for threads in [1, 3] {
+            assert_eq!(run(true, threads), reference, "{threads} threads");
+        }
     }
 
     /// The two-step mean: the first move keeps the step's velocity; after it, a velocity that

@@ -50,7 +50,7 @@
 use super::law::{deformation_gradient, pk1, pk1_to_nodal_forces};
 use super::mesh::{block_faces, corner_lanes, corners};
 use super::reference::{FaceRef, Reference};
-use super::tensor::{cross, scale3, sub3, Lanes, Mat32, Real, Sym2, LANES};
+use super::tensor::{cross, scale3, sub3, transpose8, Lanes, Mat32, Real, Sym2, LANES};
 
 /// How nodes move when the membrane is viscous.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -194,7 +194,29 @@ pub fn freeze_lanes(frozen: &[FrozenFace], out: &mut Vec<FrozenLanes>) {
 }
 
 /// [`freeze`] and [`freeze_lanes`] in one pass, `LANES` faces at a time as in the force
-/// pass (bitwise the same lanes: each lane does the scalar operations of its face), and the
+/// pass (bitwise the same lanes: each lane does the scalar operations of its face): what the
+/// solve's full path needs when [`start_pass`] was told not to keep its frozen faces.
+fn freeze_lanes_direct(
+    reference: &Reference,
+    faces: &[[u32; 3]],
+    x: &[[f64; 3]],
+    frozen: &mut Vec<FrozenLanes>,
+) {
+    frozen.clear();
+    for b in 0..faces.len().div_ceil(LANES) {
+        let (fs, _) = block_faces(faces, b);
+        let r = reference.lanes_of(b);
+        let f = deformation_gradient(&corner_lanes(x, &fs), &r);
+        let c = super::law::cauchy_green(&f);
+        frozen.push(FrozenLanes {
+            f,
+            ci: c.inverse(),
+            j: c.det().sqrt(),
+        });
+    }
+}
+
+/// [`freeze`] and [`freeze_lanes`] in one pass, as [`freeze_lanes_direct`], and the
 /// traces of K's diagonal blocks (Σ_faces∋k 3 A0 J g·C⁻¹g, summed in face order) for the solve's
 /// early stop. (The solve does this inside [`start_pass`].)
 #[cfg(test)]
@@ -231,7 +253,9 @@ fn freeze_lanes_with_traces(
 /// first of them (as [`super::volume::add_volume_gradient`] with coefficient 1, for the slip's
 /// volume projection). Bitwise those three passes, as every lane does its face's scalar
 /// operations and the nodal sums run in the same face and corner order; it reads each face's
-/// corners and reference once instead of three times.
+/// corners and reference once instead of three times. With `keep_frozen` false the frozen
+/// faces are not stored (`frozen` is left empty): a solve that the early stop ends never reads
+/// them, and storing them costs 80 B per face.
 #[allow(clippy::too_many_arguments)]
 pub fn start_pass(
     reference: &Reference,
@@ -239,54 +263,87 @@ pub fn start_pass(
     x: &[[f64; 3]],
     u: &[[f64; 3]],
     w: &[[f64; 3]],
+    keep_frozen: bool,
     frozen: &mut Vec<FrozenLanes>,
+    acc: &mut Vec<Lanes>,
+    inp: &mut Vec<Lanes>,
+    last: &mut Vec<f64>,
     traces: &mut Vec<f64>,
     kw: &mut [[f64; 3]],
     grad: &mut Vec<[f64; 3]>,
 ) {
     let n = x.len();
     frozen.clear();
-    traces.clear();
-    traces.resize(n, 0.0);
-    grad.clear();
-    grad.resize(n, [0.0; 3]);
-    kw.iter_mut().for_each(|o| *o = [0.0; 3]);
+    acc.clear();
+    acc.resize(n, Lanes::splat(0.0));
     if n == 0 {
+        traces.clear();
+        grad.clear();
         return;
     }
     let o: [Lanes; 3] = std::array::from_fn(|d| Lanes::splat(x[0][d] + u[0][d]));
     let sixth = Lanes::splat(1.0 / 6.0);
+    // each node's inputs in one record, x, w and the first two components of x + u (the
+    // third in `last`), so that a corner's lanes come from 8 vector loads and a transpose
+    inp.clear();
+    inp.extend(
+        x.iter().zip(u).zip(w).map(|((p, v), d)| {
+            Lanes([p[0], p[1], p[2], d[0], d[1], d[2], p[0] + v[0], p[1] + v[1]])
+        }),
+    );
+    last.clear();
+    last.extend(x.iter().zip(u).map(|(p, v)| p[2] + v[2]));
     for b in 0..faces.len().div_ceil(LANES) {
         let (fs, m) = block_faces(faces, b);
         let r = reference.lanes_of(b);
-        let xl = corner_lanes(x, &fs);
+        let mut xl = [[Lanes::splat(0.0); 3]; 3];
+        let mut wl = xl;
+        let mut mv = xl;
+        for k in 0..3 {
+            let c = transpose8(&std::array::from_fn(|l| inp[fs[l][k] as usize]));
+            xl[k] = [c[0], c[1], c[2]];
+            wl[k] = [c[3], c[4], c[5]];
+            mv[k] = [c[6], c[7], Lanes::from_fn(|l| last[fs[l][k] as usize])];
+        }
         let f = deformation_gradient(&xl, &r);
         let c = super::law::cauchy_green(&f);
         let (ci, j) = (c.inverse(), c.det().sqrt());
         let t = face_traces(ci, j, &r);
-        let df = deformation_gradient(&corner_lanes(w, &fs), &r);
+        let df = deformation_gradient(&wl, &r);
         let phi = tangent_face(&f, ci, j, &df, &r);
-        let ul = corner_lanes(u, &fs);
-        let mv: [[Lanes; 3]; 3] =
-            std::array::from_fn(|k| std::array::from_fn(|d| xl[k][d] + ul[k][d]));
         let (a0, b0, c0) = (sub3(mv[0], o), sub3(mv[1], o), sub3(mv[2], o));
         let g = [cross(b0, c0), cross(c0, a0), cross(a0, b0)].map(|v| scale3(v, sixth));
+        // one record per corner and lane: K w = −δφ (a − b is a + (−b) exactly), the
+        // volume gradient and the trace, added to the corner's record with one vector add
+        // (face by face as before, so each node sums in the same order)
+        let rec: [[Lanes; LANES]; 3] = std::array::from_fn(|k| {
+            transpose8(&[
+                -phi[k][0],
+                -phi[k][1],
+                -phi[k][2],
+                g[k][0],
+                g[k][1],
+                g[k][2],
+                t[k],
+                Lanes::splat(0.0),
+            ])
+        });
         for (l, face) in fs.iter().enumerate().take(m) {
             for k in 0..3 {
-                let i = face[k] as usize;
-                traces[i] += t[k].0[l];
-                let q = &mut kw[i];
-                // K w = −δφ
-                q[0] -= phi[k][0].0[l];
-                q[1] -= phi[k][1].0[l];
-                q[2] -= phi[k][2].0[l];
-                let gi = &mut grad[i];
-                gi[0] += g[k][0].0[l];
-                gi[1] += g[k][1].0[l];
-                gi[2] += g[k][2].0[l];
+                let a = &mut acc[face[k] as usize];
+                *a = *a + rec[k][l];
             }
         }
-        frozen.push(FrozenLanes { f, ci, j });
+        if keep_frozen {
+            frozen.push(FrozenLanes { f, ci, j });
+        }
+    }
+    traces.clear();
+    traces.extend(acc.iter().map(|a| a.0[6]));
+    grad.clear();
+    grad.extend(acc.iter().map(|a| [a.0[3], a.0[4], a.0[5]]));
+    for (q, a) in kw.iter_mut().zip(acc.iter()) {
+        *q = [a.0[0], a.0[1], a.0[2]];
     }
 }
 
@@ -497,6 +554,19 @@ pub struct Scratch {
     trace: Vec<f64>,
     /// The volume gradient at x + u of [`start_pass`], for [`project_volume_slip`].
     pub(super) grad: Vec<[f64; 3]>,
+    /// The self-mobilities of the capsule's nodes
+    /// ([`super::Capsules::self_mobility_moves`] fills them).
+    pub(super) mobility: Vec<f64>,
+    /// The start pass's nodal sums, one record per node ([`start_pass`]).
+    acc: Vec<Lanes>,
+    /// The start pass's per-node inputs ([`start_pass`]).
+    inp: Vec<Lanes>,
+    last: Vec<f64>,
+    /// Every node's mobility three times, the right-hand side component by component and the
+    /// early stop's denominators 1/m_i + ⅔ G tr K_ii.
+    m3: Vec<f64>,
+    b: Vec<f64>,
+    den: Vec<f64>,
 }
 
 /// Solves (★) for one capsule: `dx` ← the node displacements of the step, from the interpolated
@@ -505,7 +575,9 @@ pub struct Scratch {
 /// guess: `u` is the explicit move, `u` plus the last step's slip the warm start of a run
 /// ([`super::Capsules::self_mobility_moves`]), which leaves only the slip's change per step to
 /// the iterations. On return `s.grad` holds the volume gradient at x + u for
-/// [`project_volume_slip`].
+/// [`project_volume_slip`]. `keep_frozen` says whether the start pass keeps the frozen faces
+/// for the full path (a guess that only changes the cost: true where the last solve of the
+/// capsule needed the full path; without them the full path freezes the faces again).
 #[allow(clippy::too_many_arguments)]
 pub fn solve_move(
     reference: &Reference,
@@ -520,6 +592,7 @@ pub fn solve_move(
     dx: &mut [[f64; 3]],
     max_iterations: usize,
     tolerance: f64,
+    keep_frozen: bool,
     s: &mut Scratch,
 ) -> SolveStats {
     let n = x.len();
@@ -535,7 +608,11 @@ pub fn solve_move(
         x,
         u,
         dx,
+        keep_frozen,
         &mut s.frozen_lanes,
+        &mut s.acc,
+        &mut s.inp,
+        &mut s.last,
         &mut s.trace,
         &mut s.q,
         &mut s.grad,
@@ -548,10 +625,19 @@ pub fn solve_move(
     if with_hinges {
         super::hinge_viscosity::tangent_add(hinges, &s.hinges, dx, &mut s.q);
     }
-    for i in 0..n {
-        for a in 0..3 {
-            s.r[i][a] =
-                -relax * phi_v[i][a] - (dx[i][a] - u[i][a]) / mobility[i] - gain * s.q[i][a];
+    // component by component over the 3n values, so that the divisions vectorise (each value
+    // is the same expression as node by node)
+    s.m3.clear();
+    s.m3.extend(mobility.iter().flat_map(|&m| [m, m, m]));
+    let (phf, uf) = (phi_v.as_flattened(), u.as_flattened());
+    {
+        let (df, qf, rf) = (
+            dx.as_flattened(),
+            s.q.as_flattened(),
+            s.r.as_flattened_mut(),
+        );
+        for (j, r) in rf.iter_mut().enumerate() {
+            *r = -relax * phf[j] - (df[j] - uf[j]) / s.m3[j] - gain * qf[j];
         }
     }
     let rhs = |i: usize| -> [f64; 3] {
@@ -570,11 +656,25 @@ pub fn solve_move(
     if !with_hinges && gain >= 0.0 && max_iterations > 0 {
         let (mut r_up, mut b_low) = (0.0, 0.0);
         let g_max = gain * (2.0 / 3.0);
+        // the right-hand side and the bounds' denominators first, in loops that vectorise
+        s.b.clear();
+        s.b.extend(
+            uf.iter()
+                .zip(phf)
+                .zip(&s.m3)
+                .map(|((u, p), m)| u / m - relax * p),
+        );
+        s.den.clear();
+        s.den.extend(
+            mobility
+                .iter()
+                .zip(&s.trace)
+                .map(|(m, t)| 1.0 / m + g_max * t),
+        );
         for i in 0..n {
-            let (r, b) = (s.r[i], rhs(i));
+            let (r, b) = (s.r[i], &s.b[3 * i..3 * i + 3]);
             r_up += mobility[i] * (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]);
-            b_low += (b[0] * b[0] + b[1] * b[1] + b[2] * b[2])
-                / (1.0 / mobility[i] + g_max * s.trace[i]);
+            b_low += (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]) / s.den[i];
         }
         if r_up <= EARLY_STOP_MARGIN * tolerance * tolerance * b_low {
             return SolveStats {
@@ -593,6 +693,10 @@ pub fn solve_move(
     // block-Jacobi preconditioner P_i = I/m_i + G K_ii
     s.pinv.clear();
     s.pinv.resize(n, [[0.0; 3]; 3]);
+    if s.frozen_lanes.len() != faces.len().div_ceil(LANES) {
+        // the start pass did not keep them (`keep_frozen`)
+        freeze_lanes_direct(reference, faces, x, &mut s.frozen_lanes);
+    }
     unfreeze_lanes(&s.frozen_lanes, faces.len(), &mut s.frozen);
     diagonal_blocks(reference, faces, &s.frozen, &mut s.pinv);
     if with_hinges {
@@ -946,7 +1050,11 @@ mod tests {
             &x,
             &u,
             &w,
+            true,
             &mut fl2,
+            &mut Vec::new(),
+            &mut Vec::new(),
+            &mut Vec::new(),
             &mut traces2,
             &mut kw2,
             &mut grad2,
@@ -962,6 +1070,42 @@ mod tests {
         assert_eq!(kw, kw2);
         assert!(grad.iter().flatten().any(|v| *v != 0.0));
         assert_eq!(grad, grad2);
+    }
+
+    /// Whether the start pass keeps the frozen faces changes only the cost: on the full path
+    /// (a far start, so that the solve iterates) the move is bitwise the same either way.
+    #[test]
+    fn self_mobility_solve_is_bitwise_the_same_with_and_without_kept_faces() {
+        let (mesh, reference, x) = deformed(13);
+        let n = x.len();
+        let mobility: Vec<f64> = (0..n).map(|i| 0.25 + 0.05 * (i % 7) as f64).collect();
+        let (u, phi) = (random_field(n, 14), random_field(n, 15));
+        let solve = |keep: bool| {
+            let mut s = Scratch::default();
+            let mut dx: Vec<[f64; 3]> = u.iter().map(|v| [0.5 * v[0], v[1], -v[2]]).collect();
+            let st = solve_move(
+                &reference,
+                &mesh.faces,
+                None,
+                &x,
+                0.4,
+                0.03,
+                &mobility,
+                &u,
+                &phi,
+                &mut dx,
+                100,
+                1e-9,
+                keep,
+                &mut s,
+            );
+            (dx, st)
+        };
+        let (a, sa) = solve(true);
+        let (b, sb) = solve(false);
+        assert!(!sa.early_stop && sa.iterations > 2, "{sa:?}");
+        assert_eq!(sa, sb);
+        assert_eq!(a, b);
     }
 
     /// The early stop never stops a solve that the preconditioned test would go on with: from
@@ -993,6 +1137,7 @@ mod tests {
                 dx,
                 MAX_ITERATIONS,
                 tol,
+                true,
                 s,
             )
         };
@@ -1163,6 +1308,7 @@ mod tests {
             &mut dx,
             MAX_ITERATIONS,
             1e-10,
+            true,
             &mut s,
         );
         assert!(st.iterations > 0 && st.iterations < 100, "{st:?}");
@@ -1213,6 +1359,7 @@ mod tests {
             &mut dx,
             MAX_ITERATIONS,
             1e-10,
+            true,
             &mut s,
         );
         assert!(st.iterations > 0 && st.iterations < 60, "{st:?}");
@@ -1248,6 +1395,7 @@ mod tests {
             },
             MAX_ITERATIONS,
             1e-10,
+            true,
             &mut s,
         );
         assert!(dx
@@ -1270,6 +1418,7 @@ mod tests {
             },
             MAX_ITERATIONS,
             1e-10,
+            true,
             &mut s,
         );
         assert_eq!(dx, u);
@@ -1300,6 +1449,7 @@ mod tests {
                 &mut dx,
                 MAX_ITERATIONS,
                 1e-10,
+                true,
                 &mut s,
             );
             (dx, st.iterations)

@@ -115,6 +115,69 @@ macro_rules! lanes_type {
     };
 }
 
+/// The 8×8 transpose of lane vectors: `out[l].0[q] = rows[q].0[l]`, so that the values of
+/// one face (lane `l`) become one vector, for scattering a face's nodal terms into a
+/// per-node record with one vector add. With AVX-512 three rounds of register shuffles;
+/// otherwise element by element (the same values either way: a transpose only moves them).
+#[inline(always)]
+pub fn transpose8(rows: &[Lanes; 8]) -> [Lanes; 8] {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+    {
+        use std::arch::x86_64::*;
+        // SAFETY: the target has AVX-512F (checked at compile time), and `Lanes` is 64 bytes
+        // aligned to 64, the layout of __m512d.
+        unsafe {
+            let r: [__m512d; 8] = std::array::from_fn(|q| _mm512_load_pd(rows[q].0.as_ptr()));
+            // pairs of rows interleaved: t[2p] = (r[2p][0], r[2p+1][0], r[2p][2], r[2p+1][2], ...)
+            let t: [__m512d; 8] = std::array::from_fn(|i| {
+                let (a, b) = (r[i & !1], r[i | 1]);
+                if i & 1 == 0 {
+                    _mm512_unpacklo_pd(a, b)
+                } else {
+                    _mm512_unpackhi_pd(a, b)
+                }
+            });
+            // 128-bit pairs of rows 4p..4p+3
+            let lo = _mm512_set_epi64(13, 12, 5, 4, 9, 8, 1, 0);
+            let hi = _mm512_set_epi64(15, 14, 7, 6, 11, 10, 3, 2);
+            let u: [__m512d; 8] = std::array::from_fn(|i| {
+                let base = (i & 4) | (i & 1);
+                let (a, b) = (t[base], t[base + 2]);
+                if i & 2 == 0 {
+                    _mm512_permutex2var_pd(a, lo, b)
+                } else {
+                    _mm512_permutex2var_pd(a, hi, b)
+                }
+            });
+            let mut out = [Lanes::splat(0.0); 8];
+            for (l, o) in out.iter_mut().enumerate() {
+                let (a, b) = (u[l & 3], u[(l & 3) + 4]);
+                let v = if l < 4 {
+                    _mm512_shuffle_f64x2(a, b, 0x44)
+                } else {
+                    _mm512_shuffle_f64x2(a, b, 0xEE)
+                };
+                _mm512_store_pd(o.0.as_mut_ptr(), v);
+            }
+            out
+        }
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f")))]
+    {
+        transpose8_by_element(rows)
+    }
+}
+
+/// [`transpose8`] element by element (the path of targets without AVX-512).
+#[inline(always)]
+#[cfg_attr(
+    all(target_arch = "x86_64", target_feature = "avx512f"),
+    allow(dead_code)
+)]
+fn transpose8_by_element(rows: &[Lanes; 8]) -> [Lanes; 8] {
+    std::array::from_fn(|l| Lanes::from_fn(|q| rows[q].0[l]))
+}
+
 lanes_type!(
     /// `LANES` values of `f64`, one per face, operated on element-wise.
     Lanes,
@@ -325,6 +388,21 @@ pub fn norm3<T: Real>(a: [T; 3]) -> T {
 #[cfg(test)]
 #[allow(clippy::needless_range_loop)]
 mod tests {
+
+    /// The transpose moves every value to its place: the path the target compiles and the
+    /// element-by-element one, against the definition.
+    #[test]
+    fn transpose8_is_the_transpose() {
+        let rows: [Lanes; 8] =
+            std::array::from_fn(|q| Lanes::from_fn(|l| (10 * q + l) as f64 + 0.5));
+        for t in [transpose8(&rows), transpose8_by_element(&rows)] {
+            for l in 0..8 {
+                for q in 0..8 {
+                    assert_eq!(t[l].0[q], rows[q].0[l], "({l}, {q})");
+                }
+            }
+        }
+    }
     use super::*;
 
     #[test]

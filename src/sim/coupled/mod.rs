@@ -77,8 +77,7 @@ pub struct State {
     /// Whether every move is corrected to keep each capsule's reference volume
     /// (`ibm.volume_constraint`, [`crate::membrane::self_mobility::constrain_volume`]).
     pub volume_constraint: bool,
-    /// Scratch of the semi-implicit move: self-mobility and displacement of every node held.
-    mobility: Vec<f64>,
+    /// Scratch of the semi-implicit move: the displacement of every node held.
     displacement: Vec<[f64; 3]>,
     /// What the semi-implicit moves of the capsules held did so far (solves, iterations, the
     /// most of one solve, early stops; `bench --config` reports them).
@@ -217,7 +216,6 @@ impl Coupled {
             viscous_move: crate::config::Ibm::default().viscous_move(),
             fused_spreading: true,
             volume_constraint: false,
-            mobility: Vec::new(),
             displacement: Vec::new(),
             move_stats: MoveStats::default(),
         };
@@ -361,22 +359,14 @@ impl State {
         } = self.viscous_move
         {
             if self.capsules.model().viscosity.is_active() {
-                if two_step_mean {
-                    self.capsules.two_step_mean(&mut self.velocities);
-                }
                 let kernel = self.kernel;
                 let n = self.capsules.num_nodes();
-                self.mobility.resize(n, 0.0);
                 self.displacement.resize(n, [0.0; 3]);
-                self.mobility
-                    .par_iter_mut()
-                    .zip(self.capsules.positions())
-                    .with_min_len(4096)
-                    .for_each(|(m, p)| *m = scale * kernel.self_weight(*p));
                 let stats = self.capsules.self_mobility_moves(
                     1.0,
-                    &self.mobility,
-                    &self.velocities,
+                    |p| scale * kernel.self_weight(p),
+                    two_step_mean,
+                    &mut self.velocities,
                     &mut self.displacement,
                     iterations,
                     tolerance,
