@@ -117,8 +117,9 @@ macro_rules! lanes_type {
 
 /// The 8×8 transpose of lane vectors: `out[l].0[q] = rows[q].0[l]`, so that the values of
 /// one face (lane `l`) become one vector, for scattering a face's nodal terms into a
-/// per-node record with one vector add. With AVX-512 three rounds of register shuffles;
-/// otherwise element by element (the same values either way: a transpose only moves them).
+/// per-node record with one vector add. With AVX-512 three rounds of register shuffles, with
+/// AVX (256-bit) two rounds per 4×4 block (`transpose8_avx`); otherwise element by element
+/// (the same values either way: a transpose only moves them).
 #[inline(always)]
 pub fn transpose8(rows: &[Lanes; 8]) -> [Lanes; 8] {
     #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
@@ -162,16 +163,73 @@ pub fn transpose8(rows: &[Lanes; 8]) -> [Lanes; 8] {
             out
         }
     }
-    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f")))]
+    #[cfg(all(
+        target_arch = "x86_64",
+        target_feature = "avx",
+        not(target_feature = "avx512f")
+    ))]
+    {
+        transpose8_avx(rows)
+    }
+    #[cfg(not(all(
+        target_arch = "x86_64",
+        any(target_feature = "avx512f", target_feature = "avx")
+    )))]
     {
         transpose8_by_element(rows)
+    }
+}
+
+/// [`transpose8`] with 256-bit registers (AVX, no AVX-512): four 4×4 block transposes, each
+/// two rounds of shuffles (pairs interleaved, then 128-bit halves exchanged). Output row `l`
+/// takes its low half from the block of input rows 0..4 and its high half from rows 4..8.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx"))]
+#[inline(always)]
+#[cfg_attr(target_feature = "avx512f", allow(dead_code))]
+fn transpose8_avx(rows: &[Lanes; 8]) -> [Lanes; 8] {
+    use std::arch::x86_64::*;
+    // SAFETY: the target has AVX (checked at compile time); `Lanes` is 64 bytes aligned to
+    // 64, so both of its 32-byte halves are aligned for __m256d loads and stores.
+    unsafe {
+        // a[h][q]: half h (elements 4h..4h+4) of input row q
+        let a: [[__m256d; 8]; 2] = std::array::from_fn(|h| {
+            std::array::from_fn(|q| _mm256_load_pd(rows[q].0.as_ptr().add(4 * h)))
+        });
+        // the 4×4 block of input rows 4g..4g+4 and columns 4h..4h+4, transposed: o[l] holds
+        // column 4h + l of those rows
+        let block = |h: usize, g: usize| -> [__m256d; 4] {
+            let r = &a[h][4 * g..4 * g + 4];
+            let t0 = _mm256_unpacklo_pd(r[0], r[1]);
+            let t1 = _mm256_unpackhi_pd(r[0], r[1]);
+            let t2 = _mm256_unpacklo_pd(r[2], r[3]);
+            let t3 = _mm256_unpackhi_pd(r[2], r[3]);
+            [
+                _mm256_permute2f128_pd(t0, t2, 0x20),
+                _mm256_permute2f128_pd(t1, t3, 0x20),
+                _mm256_permute2f128_pd(t0, t2, 0x31),
+                _mm256_permute2f128_pd(t1, t3, 0x31),
+            ]
+        };
+        let mut out = [Lanes::splat(0.0); 8];
+        for h in 0..2 {
+            let (lo, hi) = (block(h, 0), block(h, 1));
+            for l in 0..4 {
+                let o = out[4 * h + l].0.as_mut_ptr();
+                _mm256_store_pd(o, lo[l]);
+                _mm256_store_pd(o.add(4), hi[l]);
+            }
+        }
+        out
     }
 }
 
 /// [`transpose8`] element by element (the path of targets without AVX-512).
 #[inline(always)]
 #[cfg_attr(
-    all(target_arch = "x86_64", target_feature = "avx512f"),
+    all(
+        target_arch = "x86_64",
+        any(target_feature = "avx512f", target_feature = "avx")
+    ),
     allow(dead_code)
 )]
 fn transpose8_by_element(rows: &[Lanes; 8]) -> [Lanes; 8] {
@@ -395,7 +453,14 @@ mod tests {
     fn transpose8_is_the_transpose() {
         let rows: [Lanes; 8] =
             std::array::from_fn(|q| Lanes::from_fn(|l| (10 * q + l) as f64 + 0.5));
-        for t in [transpose8(&rows), transpose8_by_element(&rows)] {
+        #[cfg(all(target_arch = "x86_64", target_feature = "avx"))]
+        let avx = Some(transpose8_avx(&rows));
+        #[cfg(not(all(target_arch = "x86_64", target_feature = "avx")))]
+        let avx: Option<[Lanes; 8]> = None;
+        for t in [transpose8(&rows), transpose8_by_element(&rows)]
+            .into_iter()
+            .chain(avx)
+        {
             for l in 0..8 {
                 for q in 0..8 {
                     assert_eq!(t[l].0[q], rows[q].0[l], "({l}, {q})");
