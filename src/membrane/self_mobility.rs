@@ -216,9 +216,9 @@ fn freeze_lanes_direct(
     }
 }
 
-/// [`freeze`] and [`freeze_lanes`] in one pass, as [`freeze_lanes_direct`], and the
-/// traces of K's diagonal blocks (Σ_faces∋k 3 A0 J g·C⁻¹g, summed in face order) for the solve's
-/// early stop. (The solve does this inside [`start_pass`].)
+/// [`freeze_lanes_direct`] and the traces of K's diagonal blocks (Σ_faces∋k 3 A0 J g·C⁻¹g,
+/// summed in face order) for the solve's early stop. (The solve does this inside
+/// [`start_pass`].)
 #[cfg(test)]
 fn freeze_lanes_with_traces(
     reference: &Reference,
@@ -227,22 +227,17 @@ fn freeze_lanes_with_traces(
     frozen: &mut Vec<FrozenLanes>,
     traces: &mut Vec<f64>,
 ) {
-    frozen.clear();
+    freeze_lanes_direct(reference, faces, x, frozen);
     traces.clear();
     traces.resize(x.len(), 0.0);
-    for b in 0..faces.len().div_ceil(LANES) {
+    for (b, fl) in frozen.iter().enumerate() {
         let (fs, m) = block_faces(faces, b);
-        let r = reference.lanes_of(b);
-        let f = deformation_gradient(&corner_lanes(x, &fs), &r);
-        let c = super::law::cauchy_green(&f);
-        let (ci, j) = (c.inverse(), c.det().sqrt());
-        let t = face_traces(ci, j, &r);
+        let t = face_traces(fl.ci, fl.j, &reference.lanes_of(b));
         for (l, face) in fs.iter().enumerate().take(m) {
             for k in 0..3 {
                 traces[face[k] as usize] += t[k].0[l];
             }
         }
-        frozen.push(FrozenLanes { f, ci, j });
     }
 }
 
