@@ -665,7 +665,11 @@ fn plot_writes_every_figure_with_its_series() {
 #[test]
 fn presets_expand_to_their_grids() {
     let examples = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples");
-    for (file, points, singles) in [("paper_sweep.toml", 120, 20), ("quick_sweep.toml", 48, 16)] {
+    for (file, points, singles) in [
+        ("paper_sweep.toml", 120, 20),
+        ("quick_sweep.toml", 48, 16),
+        ("results_sweep.toml", 80, 20),
+    ] {
         let sweep = capsflow::sweep::SweepFile::load(&examples.join(file)).unwrap();
         assert!(sweep.base.exists(), "{file}: {}", sweep.base.display());
         let pts = sweep.points().unwrap();
@@ -680,6 +684,17 @@ fn presets_expand_to_their_grids() {
                 .unwrap_or_else(|e| panic!("{file}: {}: {e}", p.name));
             assert!(l.config.run.checkpoint_every > 0.0);
         }
+    }
+    // docs/results.md's preset: every point loads (its suspensions come from [grid], not from
+    // the base), and each sees at least 5 strain units (duration × Ca).
+    let sweep = capsflow::sweep::SweepFile::load(&examples.join("results_sweep.toml")).unwrap();
+    for p in sweep.points().unwrap() {
+        let l = capsflow::config::load(&sweep.base, &p.overrides)
+            .unwrap_or_else(|e| panic!("results_sweep.toml: {}: {e}", p.name));
+        let c = &l.config;
+        let strain = c.run.duration.unwrap() * c.capsule.as_ref().unwrap().capillary;
+        assert!(strain >= 5.0 - 1e-9, "{}: {strain} strain units", p.name);
+        assert_eq!(c.domain.size, [48, 48, 48], "{}", p.name);
     }
 }
 
