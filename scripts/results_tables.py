@@ -180,6 +180,14 @@ def checks(rows):
                 return r
         return None
 
+    def along_ca(bq):
+        """The single-capsule points at this Bq that have run, in order of Ca."""
+        return [v for v in (at(ca, bq) for ca in cas) if v is not None]
+
+    def along_bq(ca):
+        """The single-capsule points at this Ca that have run, in order of Bq."""
+        return [v for v in (at(ca, bq) for bq in bqs) if v is not None]
+
     def monotone(values, falling):
         pairs = list(zip(values, values[1:]))
         return all((b < a) if falling else (b > a) for a, b in pairs)
@@ -204,8 +212,7 @@ def checks(rows):
             )
     # t_L falls with Ca at each Bq.
     for bq in bqs:
-        vals = [at(ca, bq) for ca in cas]
-        vals = [v for v in vals if v is not None]
+        vals = along_ca(bq)
         if len(vals) >= 2:
             tl = [v["t_L"] for v in vals]
             lines.append(
@@ -215,8 +222,7 @@ def checks(rows):
             )
     # θ against Ca at each Bq: monotone or not.
     for bq in bqs:
-        vals = [at(ca, bq) for ca in cas]
-        vals = [v for v in vals if v is not None]
+        vals = along_ca(bq)
         if len(vals) >= 3:
             th = [v["theta"] for v in vals]
             kind = (
@@ -233,8 +239,7 @@ def checks(rows):
             )
     # ω: spread over Bq at each Ca, against its spread over Ca.
     for ca in cas:
-        vals = [at(ca, bq) for bq in bqs]
-        vals = [v for v in vals if v is not None and not math.isnan(v["omega"])]
+        vals = [v for v in along_bq(ca) if not math.isnan(v["omega"])]
         if len(vals) >= 2:
             om = [v["omega"] for v in vals]
             lines.append(
@@ -246,8 +251,7 @@ def checks(rows):
             )
     # Radii: r2 changes least.
     for bq in bqs:
-        vals = [at(ca, bq) for ca in cas]
-        vals = [v for v in vals if v is not None]
+        vals = along_ca(bq)
         if vals:
             d1 = max(abs(v["r1"] - 1) for v in vals)
             d2 = max(abs(v["r2"] - 1) for v in vals)
@@ -258,8 +262,7 @@ def checks(rows):
             )
     # Σ^v rises at once, Σ^e slowly (Fig. 5).
     for ca in cas:
-        vals = [at(ca, bq) for bq in bqs]
-        vals = [v for v in vals if v is not None]
+        vals = along_bq(ca)
         if vals:
             lines.append(
                 f"single capsule, Ca = {ca:g}: t/t* to half the steady Σ^p (Σ^v, Σ^e) at Bq "
