@@ -62,6 +62,24 @@ def stress_rise(run_dir):
     return tuple(out)
 
 
+def converged_capsule_mean(run_dir):
+    """The paper's capsule average ⟨A⟩ of the per-capsule fits (fit.csv), over the capsules
+    whose fit converged only: D̄, t_L, ω and how many capsules that is. summary.json's
+    per_capsule averages take every capsule, and one unconverged fit (t_L far beyond the run,
+    D̄ extrapolated to 10–100) can dominate them."""
+    path = os.path.join(run_dir, "fit.csv")
+    out = {"D_bar_cap": math.nan, "t_L_cap": math.nan, "omega_cap": math.nan, "n_conv": 0}
+    if not os.path.exists(path):
+        return out
+    with open(path) as f:
+        fits = [r for r in csv.DictReader(f) if r["capsule"].isdigit() and r["converged"] == "1"]
+    if fits:
+        for key, col in (("D_bar_cap", "D_bar"), ("t_L_cap", "t_L"), ("omega_cap", "omega")):
+            out[key] = sum(float(r[col]) for r in fits) / len(fits)
+        out["n_conv"] = len(fits)
+    return out
+
+
 def load(folder):
     rows = []
     for path in sorted(glob.glob(os.path.join(folder, "*", "summary.json"))):
@@ -74,6 +92,7 @@ def load(folder):
         m = lambda k: (s.get(k) or {}).get("mean", math.nan)
         vmax, gap = run_extremes(os.path.dirname(path))
         t_v, t_e, t_p = stress_rise(os.path.dirname(path))
+        cap = converged_capsule_mean(os.path.dirname(path)) if inp["N"] > 1 else {}
         rows.append(
             {
                 "run": os.path.basename(os.path.dirname(path)),
@@ -97,6 +116,7 @@ def load(folder):
                 "mu_r_wall": g("mu_r_wall"),
                 "sv_sp": g("sigma_v_over_sigma_p"),
                 "Ca_eff": g("Ca_eff"),
+                **cap,
                 "max_volume_error": vmax,
                 "t_half_viscous": t_v,
                 "t_half_elastic": t_e,
