@@ -301,10 +301,10 @@ def checks(rows):
             for ca in cas:
                 a, b = at(ca, bq), at(ca, bq, g)
                 if a and b and a["D_bar"] > 0:
-                    ratios.append((ca, b["D_bar"] / a["D_bar"]))
+                    ratios.append((ca, b["D_bar_cap"] / a["D_bar"]))
             if ratios:
                 lines.append(
-                    f"phi = {phi:g}, Bq = {bq:g}: ⟨D̄⟩ / single D̄ at Ca "
+                    f"phi = {phi:g}, Bq = {bq:g}: ⟨D̄⟩ (converged capsules) / the single capsule's D̄ at Ca "
                     + ", ".join(f"{c:g}: {q:.2f}" for c, q in ratios)
                 )
         for bq in bqs:
