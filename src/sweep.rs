@@ -752,7 +752,7 @@ fn log_tail(path: &Path, lines: usize) -> String {
 }
 
 /// The columns of `summary.csv` after `run` and the grid keys.
-pub const SUMMARY_COLUMNS: [&str; 35] = [
+pub const SUMMARY_COLUMNS: [&str; 36] = [
     "Ca",
     "Bq",
     "phi",
@@ -784,6 +784,7 @@ pub const SUMMARY_COLUMNS: [&str; 35] = [
     "Ca_eff",
     "sigma_v_over_sigma_p",
     "converged",
+    "fits_converged",
     "steps",
     "t_star_steps",
     "wall_clock_s",
@@ -793,8 +794,9 @@ pub const SUMMARY_COLUMNS: [&str; 35] = [
 /// The summary values of one finished run folder, in [`SUMMARY_COLUMNS`] order (NaN where
 /// `summary.json` lacks one).
 ///
-/// ⟨D̄⟩, ⟨t_L⟩, ⟨ω⟩: the capsule average of the per-capsule fits (mean ± std/√N) when N > 1,
-/// else the fit of the single capsule; θ and r_i: the steady values (mean over the last fifth)
+/// ⟨D̄⟩, ⟨t_L⟩, ⟨ω⟩: the capsule average of the per-capsule fits that converged (mean ±
+/// std/√n, n = `fits_converged` of the N capsules) when N > 1, else the fit of the single
+/// capsule; `converged` is that of the fit of the capsule-averaged D(t); θ and r_i: the steady values (mean over the last fifth)
 /// averaged over capsules. Ca_eff, when the summary has none, is Ca·μ_r.
 pub fn summary_values(s: &serde_json::Value) -> Vec<f64> {
     let num = |v: Option<&serde_json::Value>| {
@@ -860,6 +862,7 @@ pub fn summary_values(s: &serde_json::Value) -> Vec<f64> {
         ca_eff,
         get(&["sigma_v_over_sigma_p"]),
         get(&["converged"]),
+        get(&["per_capsule", "converged"]),
         get(&["steps"]),
         get(&["t_star_steps"]),
         get(&["wall_clock_s"]),
@@ -1152,7 +1155,7 @@ mod tests {
             "D_bar": 0.2, "D_bar_err": 0.01, "t_L": 1.5, "t_L_err": 0.1, "omega": 0.3, "omega_err": 0.02,
             "theta": {"mean": 0.5, "err": 0.0}, "r1": {"mean": 1.2, "err": 0.0},
             "per_capsule": {"D_bar": {"mean": 0.25, "err": 0.03}, "t_L": {"mean": 1.7, "err": 0.2},
-                            "omega": {"mean": 0.1, "err": 0.05}},
+                            "omega": {"mean": 0.1, "err": 0.05}, "N": 12, "converged": 9},
             "mu_r": 1.3, "converged": true, "steps": 100,
         });
         let col =
@@ -1169,6 +1172,7 @@ mod tests {
         assert_eq!((col(&v, "D_bar"), col(&v, "D_bar_err")), (0.25, 0.03));
         assert_eq!((col(&v, "omega"), col(&v, "omega_err")), (0.1, 0.05));
         assert_eq!(col(&v, "Ca_eff"), 0.3);
+        assert_eq!(col(&v, "fits_converged"), 9.0);
         assert_eq!(csv_number(f64::NAN), "NaN");
         assert_eq!(csv_number(3.0), "3");
         assert_eq!(csv_number(0.25), "0.25");

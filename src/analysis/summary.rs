@@ -99,6 +99,11 @@ pub fn write_summary(
 /// otherwise `fit_doubts` lists why. A fit that cannot be made at all (a run too short for
 /// three parameters) is not an error of the run: `summary.json` then has `converged: false`,
 /// the fitted values null and the reason in `fit_error`, and `fit.png` shows the data alone.
+///
+/// `per_capsule` holds the capsule average (mean ± std/√n) of the per-capsule fits that
+/// converged, with `N` capsules and `converged` = n of them averaged; its values are null when
+/// none converged. An unconverged fit stays in `fit.csv` (its `converged` is 0) and out of
+/// the average.
 pub fn fit_run(dir: &Path, quiet: bool) -> Result<serde_json::Value> {
     fit_run_until(dir, None, quiet)
 }
@@ -170,12 +175,19 @@ pub fn fit_run_until(dir: &Path, until: Option<f64>, quiet: bool) -> Result<serd
         .collect();
     let (avg, avg_ok, avg_doubts, avg_error) = assess(&times, &mean);
     rows.push(row(-1.0, &avg, avg_ok));
-    let fitted: Vec<&analysis::TransientFit> = per.iter().filter_map(|(f, _)| f.as_ref()).collect();
+    // The per-capsule averages take the converged fits only: one fit whose t_L lies far
+    // beyond the run (its D̄ an extrapolation, often by orders of magnitude) would otherwise
+    // set the mean of all. `per_capsule.converged` says how many went in, of `N`.
+    let trusted: Vec<&analysis::TransientFit> = per
+        .iter()
+        .filter(|(_, ok)| *ok)
+        .filter_map(|(f, _)| f.as_ref())
+        .collect();
     let pick = |g: fn(&analysis::TransientFit) -> f64| -> serde_json::Value {
-        if fitted.is_empty() {
+        if trusted.is_empty() {
             return serde_json::Value::Null;
         }
-        capsule_average(&fitted.iter().map(|f| g(f)).collect::<Vec<_>>())
+        capsule_average(&trusted.iter().map(|f| g(f)).collect::<Vec<_>>())
             .ok()
             .and_then(|a| serde_json::to_value(a).ok())
             .unwrap_or(serde_json::Value::Null)
@@ -301,26 +313,70 @@ fn report_fit(
 mod tests {
     use super::*;
 
-    /// A run folder whose `capsules.csv` holds one capsule with D(t) of the transient model
-    /// (D̄ = 0.1, t_L = 2, ω = 0.5) sampled every 0.1 t* up to 20 t*.
-    fn synthetic_run() -> std::path::PathBuf {
-        let dir = std::env::temp_dir().join(format!("capsflow-fit-until-{}", std::process::id()));
+    /// A run folder whose `capsules.csv` holds one capsule per (D̄, t_L, ω) with D(t) of the
+    /// transient model, sampled every 0.1 t* up to 20 t*.
+    fn synthetic_run(tag: &str, capsules: &[(f64, f64, f64)]) -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!("capsflow-{tag}-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let mut text = String::from("step,time,capsule,D\n");
         for i in 0..=200 {
             let t = i as f64 * 0.1;
-            let d = analysis::transient_model(t, 0.1, 2.0, 0.5);
-            text.push_str(&format!("{i},{t},0,{d}\n"));
+            for (c, &(d_bar, t_l, omega)) in capsules.iter().enumerate() {
+                let d = analysis::transient_model(t, d_bar, t_l, omega);
+                text.push_str(&format!("{i},{t},{c},{d}\n"));
+            }
         }
         std::fs::write(dir.join("capsules.csv"), text).unwrap();
         dir
+    }
+
+    /// The per-capsule averages take the converged fits only. Three capsules load within the
+    /// run (D̄ = 0.10, 0.12, 0.14); a fourth loads over t_L = 200 t*, ten runs long, towards
+    /// D̄ = 2, so that its fit is an extrapolation: it stays in `fit.csv`, marked unconverged,
+    /// and out of ⟨D̄⟩, which is 0.12 (with it the mean would be near 0.6).
+    #[test]
+    fn per_capsule_averages_leave_out_unconverged_fits() {
+        let caps = [
+            (0.10, 2.0, 0.5),
+            (0.12, 1.5, 0.4),
+            (0.14, 2.5, 0.6),
+            (2.0, 200.0, 0.5),
+        ];
+        let dir = synthetic_run("fit-per-capsule", &caps);
+        let f = fit_run(&dir, true).unwrap();
+        let per = &f["per_capsule"];
+        assert_eq!(
+            (per["N"].as_u64(), per["converged"].as_u64()),
+            (Some(4), Some(3)),
+            "{f}"
+        );
+        let mean = |k: &str| per[k]["mean"].as_f64().unwrap();
+        assert!((mean("D_bar") - 0.12).abs() < 1e-5, "{f}");
+        assert!((mean("t_L") - 2.0).abs() < 1e-3, "{f}");
+        assert!((mean("omega") - 0.5).abs() < 1e-3, "{f}");
+        let table = Table::read(&dir.join("fit.csv")).unwrap();
+        let ok = table.column("converged").unwrap();
+        assert_eq!(&ok[..4], &[1.0, 1.0, 1.0, 0.0]);
+        // The slow capsule was fitted (an extrapolated D̄ far from 0.12), not merely unfittable.
+        let d_bar = table.column("D_bar").unwrap();
+        assert!(d_bar[3].is_finite() && d_bar[3] > 0.5, "{d_bar:?}");
+        // None converged: the averages are null, not the mean of extrapolations.
+        let slow = synthetic_run(
+            "fit-none-converged",
+            &[(2.0, 200.0, 0.5), (1.0, 300.0, 0.5)],
+        );
+        let f = fit_run(&slow, true).unwrap();
+        assert!(f["per_capsule"]["D_bar"].is_null(), "{f}");
+        assert_eq!(f["per_capsule"]["converged"].as_u64(), Some(0));
+        std::fs::remove_dir_all(&dir).unwrap();
+        std::fs::remove_dir_all(&slow).unwrap();
     }
 
     /// `fit --until`: the fit of the samples up to T, written nowhere; a window that holds
     /// the transient gives the same exact parameters, and the full fit still writes its files.
     #[test]
     fn fit_until_fits_the_window_and_writes_nothing() {
-        let dir = synthetic_run();
+        let dir = synthetic_run("fit-until", &[(0.1, 2.0, 0.5)]);
         let _ = std::fs::remove_file(dir.join("fit.csv"));
         let _ = std::fs::remove_file(dir.join("summary.json"));
         for until in [10.0, 15.0] {
