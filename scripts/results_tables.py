@@ -65,8 +65,9 @@ def stress_rise(run_dir):
 def converged_capsule_mean(run_dir):
     """The paper's capsule average ⟨A⟩ of the per-capsule fits (fit.csv), over the capsules
     whose fit converged only: D̄, t_L, ω and how many capsules that is. summary.json's
-    per_capsule averages take every capsule, and one unconverged fit (t_L far beyond the run,
-    D̄ extrapolated to 10–100) can dominate them."""
+    per_capsule averages do the same since capsflow fixed them; before, they took every
+    capsule, and one unconverged fit (t_L far beyond the run, D̄ extrapolated to 10–100)
+    could dominate them. Reading fit.csv keeps run folders of either build comparable."""
     path = os.path.join(run_dir, "fit.csv")
     out = {"D_bar_cap": math.nan, "t_L_cap": math.nan, "omega_cap": math.nan, "n_conv": 0}
     if not os.path.exists(path):
