@@ -3,6 +3,8 @@
 
     python3 scripts/results_tables.py out/results            # markdown tables, then the checks
     python3 scripts/results_tables.py out/results --csv F    # also one row per point into F
+    python3 scripts/results_tables.py out/results --reference out/r5single
+                                    # also the suspensions beside one capsule of their R
 
 Reads every DIR/*/summary.json that `capsflow run` wrote (finished points only, so it works
 while the sweep is still running), groups the points by φ (N = 1 is the single capsule) and
@@ -184,12 +186,73 @@ def table(rows):
     return "\n".join(out)
 
 
+def suspension_table(rows, reference):
+    """Per suspension group, one row per (Ca, Bq) beside the lone capsule of `reference` (run
+    folders of one capsule of the suspensions' R in the same box, at the same Ca, Bq and run
+    length): the paper's capsule averages over the converged per-capsule fits, and their
+    ratio to the lone capsule's D̄."""
+    out = []
+    sus = by(rows, False)
+    for phi in sorted({round(r["phi"], 2) for r in sus}):
+        g = sorted((r for r in sus if round(r["phi"], 2) == phi), key=lambda r: (r["Ca"], r["Bq"]))
+        out.append(f"\nphi = {phi:g} (N = {g[0]['N']}, R = {g[0]['R']:g}) against one capsule of R = {g[0]['R']:g}\n")
+        out.append(
+            "| Ca | Bq | one capsule: D̄ / t_L / ω / θ | D̄ of ⟨D⟩(t) | ⟨D̄⟩ (converged capsules) "
+            "| ratio to one capsule | ⟨t_L⟩ | ⟨ω⟩ | μ_r | μ_r walls | Σ^v/Σ^p | ⟨θ⟩ | min gap "
+            "| capsules converged |"
+        )
+        out.append("|" + "---|" * 14)
+        for r in g:
+            one = next(
+                (
+                    a
+                    for a in reference
+                    if a["Ca"] == r["Ca"] and a["Bq"] == r["Bq"] and a["R"] == r["R"]
+                ),
+                None,
+            )
+            lone = (
+                " / ".join(fmt(one[k], 4 if k == "D_bar" else 3) for k in ("D_bar", "t_L", "omega", "theta"))
+                + ("" if one["converged"] else " (fit not converged)")
+                if one
+                else "not run"
+            )
+            ratio = (
+                f"{r['D_bar_cap'] / one['D_bar']:.2f}" if one and one["D_bar"] > 0 else "NaN"
+            )
+            out.append(
+                "| "
+                + " | ".join(
+                    [
+                        fmt(r["Ca"], 3),
+                        fmt(r["Bq"], 3),
+                        lone,
+                        fmt(r["D_bar"]),
+                        fmt(r["D_bar_cap"]),
+                        ratio,
+                        fmt(r["t_L_cap"], 3),
+                        fmt(r["omega_cap"], 3),
+                        fmt(r["mu_r"], 4),
+                        fmt(r["mu_r_wall"], 4),
+                        fmt(r["sv_sp"], 3),
+                        fmt(r["theta"], 3),
+                        fmt(r["min_gap"], 3),
+                        f"{r['n_conv']} of {r['N']}",
+                    ]
+                )
+                + " |"
+            )
+    return "\n".join(out)
+
+
 def by(rows, single):
     return [r for r in rows if (r["N"] == 1) == single]
 
 
-def checks(rows):
-    """The paper's claims that these points can decide, each as a printed verdict."""
+def checks(rows, reference=None):
+    """The paper's claims that these points can decide, each as a printed verdict. With
+    `reference` (one capsule at the suspensions' R) the suspensions' ⟨D̄⟩ is also compared
+    with it."""
     lines = []
     s = by(rows, True)
     cas = sorted({r["Ca"] for r in s})
@@ -308,6 +371,18 @@ def checks(rows):
                     f"phi = {phi:g}, Bq = {bq:g}: ⟨D̄⟩ (converged capsules) / the single capsule's D̄ at Ca "
                     + ", ".join(f"{c:g}: {q:.2f}" for c, q in ratios)
                 )
+            lone = [
+                (ca, b["D_bar_cap"] / a["D_bar"])
+                for ca in cas
+                for a in [next((r for r in reference or [] if r["Ca"] == ca and r["Bq"] == bq), None)]
+                for b in [at(ca, bq, g)]
+                if a and b and a["D_bar"] > 0 and a["R"] == b["R"]
+            ]
+            if lone:
+                lines.append(
+                    f"phi = {phi:g}, Bq = {bq:g}: ⟨D̄⟩ (converged capsules) / one capsule of the same R at Ca "
+                    + ", ".join(f"{c:g}: {q:.2f}" for c, q in lone)
+                )
         for bq in bqs:
             mu = [(r["Ca"], r["mu_r"]) for r in sorted(g, key=lambda r: r["Ca"]) if r["Bq"] == bq]
             if mu:
@@ -322,13 +397,24 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("folder")
     ap.add_argument("--csv", help="also write one row per point into this file")
+    ap.add_argument(
+        "--reference",
+        help="run folders of one capsule at the suspensions' R (DIR/*/summary.json): "
+        "also print the suspensions beside it",
+    )
     a = ap.parse_args()
     rows = load(a.folder)
     if not rows:
         sys.exit(f"no finished points (summary.json) under {a.folder}")
     print(table(rows))
+    reference = None
+    if a.reference:
+        reference = [r for r in load(a.reference) if r["N"] == 1]
+        if not reference:
+            sys.exit(f"no finished one-capsule runs (summary.json) under {a.reference}")
+        print(suspension_table(rows, reference))
     print("\nChecks:\n")
-    print(checks(rows))
+    print(checks(rows, reference))
     if a.csv:
         with open(a.csv, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
