@@ -284,6 +284,17 @@ def drive(session: Any, progress: bool = True, desc: str = "capsflow") -> Option
             # aim at 0.2 s per chunk, growing at most 4x at a time
             rate = n / max(dt, 1e-6)
             chunk = max(1, min(int(0.2 * rate), 4 * chunk))
+    except KeyboardInterrupt:
+        # advance() turns a Ctrl-C during its steps into a stop with a checkpoint; one that
+        # lands in this loop's own Python code, between two chunks, stops the run the same way.
+        if session.stopped or session.finished:
+            raise
+        stopped = session.stop()
+        raise KeyboardInterrupt(
+            f"interrupted after step {stopped['step']}: checkpoint written to "
+            f"{stopped['checkpoint']}; continue with capsflow.Simulation.resume({session.dir!r}) "
+            f"or `capsflow resume {session.dir}`"
+        ) from None
     finally:
         bar.close()
     return None

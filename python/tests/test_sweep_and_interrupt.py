@@ -73,3 +73,43 @@ def test_sigint_stops_with_a_checkpoint_and_resumes_bitwise(tmp_path):
     ref = capsflow.run(QUICK, out=str(tmp_path / "ref"), progress=False, **{"run.duration": 1.0})
     for name in ("capsules.csv", "suspension.csv", "fluid.csv", "fit.csv"):
         assert filecmp.cmp(out / name, os.path.join(ref.dir, name), shallow=False), name
+
+
+class _LateInterrupt:
+    """A native session whose third advance() returns and then meets a KeyboardInterrupt, as
+    when SIGINT lands in the Python code of drive() between two chunks of steps."""
+
+    def __init__(self, session):
+        self._s = session
+        self.calls = 0
+
+    def __getattr__(self, name):
+        return getattr(self._s, name)
+
+    def advance(self, n, check_signals=True):
+        out = self._s.advance(n, check_signals)
+        self.calls += 1
+        if self.calls == 3:
+            raise KeyboardInterrupt
+        return out
+
+
+def test_an_interrupt_between_chunks_also_stops_with_a_checkpoint(tmp_path):
+    """The Ctrl-C that lands outside advance() (drive()'s progress bar, its timing) stops the
+    run with a checkpoint too, and says where, instead of leaving a run without one."""
+    from capsflow import _native
+    from capsflow._run import drive
+
+    out = tmp_path / "late"
+    session = _native.Session.start(
+        str(out), config_path=QUICK, overrides=["run.duration=0.2", "run.vtk_every=0"]
+    )
+    late = _LateInterrupt(session)
+    with pytest.raises(KeyboardInterrupt, match="interrupted after step") as e:
+        drive(late, progress=False)
+    assert "checkpoint written to" in str(e.value)
+    assert session.stopped and not session.finished
+    cks = os.listdir(out / "checkpoints")
+    assert len(cks) == 1 and int(cks[0][5:17]) == session.step
+    run = capsflow.resume(str(out), progress=False)
+    assert run.finished
