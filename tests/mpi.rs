@@ -46,11 +46,24 @@ fn capsflow(ranks: usize, args: &[&str]) -> Output {
             .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1");
         c
     };
+    // Each mpirun gets its own session-directory base: the tests run at once, and Open MPI's
+    // launchers racing to create the shared /tmp/ompi.HOST.UID failed one of them ("mkdir ...:
+    // File exists", orte_session_dir failed).
+    static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let tmp = std::env::temp_dir().join(format!(
+        "capsflow-mpi-{}-{}",
+        std::process::id(),
+        CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+    ));
+    std::fs::create_dir_all(&tmp).unwrap();
     let o = c
+        .env("TMPDIR", &tmp)
+        .env("OMPI_MCA_orte_tmpdir_base", &tmp)
         .args(args)
         .args(["--quiet", "--threads", "1"])
         .output()
         .unwrap();
+    let _ = std::fs::remove_dir_all(&tmp);
     o
 }
 
