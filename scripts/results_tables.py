@@ -64,25 +64,6 @@ def stress_rise(run_dir):
     return tuple(out)
 
 
-def converged_capsule_mean(run_dir):
-    """The paper's capsule average ⟨A⟩ of the per-capsule fits (fit.csv), over the capsules
-    whose fit converged only: D̄, t_L, ω and how many capsules that is. summary.json's
-    per_capsule averages do the same since capsflow fixed them; before, they took every
-    capsule, and one unconverged fit (t_L far beyond the run, D̄ extrapolated to 10–100)
-    could dominate them. Reading fit.csv keeps run folders of either build comparable."""
-    path = os.path.join(run_dir, "fit.csv")
-    out = {"D_bar_cap": math.nan, "t_L_cap": math.nan, "omega_cap": math.nan, "n_conv": 0}
-    if not os.path.exists(path):
-        return out
-    with open(path) as f:
-        fits = [r for r in csv.DictReader(f) if r["capsule"].isdigit() and r["converged"] == "1"]
-    if fits:
-        for key, col in (("D_bar_cap", "D_bar"), ("t_L_cap", "t_L"), ("omega_cap", "omega")):
-            out[key] = sum(float(r[col]) for r in fits) / len(fits)
-        out["n_conv"] = len(fits)
-    return out
-
-
 def load(folder):
     rows = []
     for path in sorted(glob.glob(os.path.join(folder, "*", "summary.json"))):
@@ -95,7 +76,16 @@ def load(folder):
         m = lambda k: (s.get(k) or {}).get("mean", math.nan)
         vmax, gap = run_extremes(os.path.dirname(path))
         t_v, t_e, t_p = stress_rise(os.path.dirname(path))
-        cap = converged_capsule_mean(os.path.dirname(path)) if inp["N"] > 1 else {}
+        # the paper's ⟨A⟩: capsflow's average of the per-capsule fits that converged (run
+        # folders written before that average left out unconverged fits: `capsflow fit DIR`)
+        per = s.get("per_capsule") or {}
+        pm = lambda k: (per.get(k) or {}).get("mean", math.nan)
+        cap = (
+            {"D_bar_cap": pm("D_bar"), "t_L_cap": pm("t_L"), "omega_cap": pm("omega"),
+             "n_conv": per.get("converged", 0)}
+            if inp["N"] > 1
+            else {}
+        )
         rows.append(
             {
                 "run": os.path.basename(os.path.dirname(path)),
@@ -143,6 +133,18 @@ def fmt(x, digits=4):
     return f"{x:.{digits}g}"
 
 
+def md_row(cells):
+    return "| " + " | ".join(cells) + " |"
+
+
+def lone_capsule(reference, r):
+    """The run of `reference` (one capsule) at r's Ca, Bq and R, or None."""
+    return next(
+        (a for a in reference or [] if (a["Ca"], a["Bq"], a["R"]) == (r["Ca"], r["Bq"], r["R"])),
+        None,
+    )
+
+
 def table(rows):
     out = []
     groups = {}
@@ -158,8 +160,7 @@ def table(rows):
         out.append("|" + "---|" * 18)
         for r in g:
             out.append(
-                "| "
-                + " | ".join(
+                md_row(
                     [
                         fmt(r["Ca"], 3),
                         fmt(r["Bq"], 3),
@@ -181,7 +182,6 @@ def table(rows):
                         fmt(r["wall_s"], 4),
                     ]
                 )
-                + " |"
             )
     return "\n".join(out)
 
@@ -203,14 +203,7 @@ def suspension_table(rows, reference):
         )
         out.append("|" + "---|" * 14)
         for r in g:
-            one = next(
-                (
-                    a
-                    for a in reference
-                    if a["Ca"] == r["Ca"] and a["Bq"] == r["Bq"] and a["R"] == r["R"]
-                ),
-                None,
-            )
+            one = lone_capsule(reference, r)
             lone = (
                 " / ".join(fmt(one[k], 4 if k == "D_bar" else 3) for k in ("D_bar", "t_L", "omega", "theta"))
                 + ("" if one["converged"] else " (fit not converged)")
@@ -221,8 +214,7 @@ def suspension_table(rows, reference):
                 f"{r['D_bar_cap'] / one['D_bar']:.2f}" if one and one["D_bar"] > 0 else "NaN"
             )
             out.append(
-                "| "
-                + " | ".join(
+                md_row(
                     [
                         fmt(r["Ca"], 3),
                         fmt(r["Bq"], 3),
@@ -240,7 +232,6 @@ def suspension_table(rows, reference):
                         f"{r['n_conv']} of {r['N']}",
                     ]
                 )
-                + " |"
             )
     return "\n".join(out)
 
@@ -371,13 +362,11 @@ def checks(rows, reference=None):
                     f"phi = {phi:g}, Bq = {bq:g}: ⟨D̄⟩ (converged capsules) / the single capsule's D̄ at Ca "
                     + ", ".join(f"{c:g}: {q:.2f}" for c, q in ratios)
                 )
-            lone = [
-                (ca, b["D_bar_cap"] / a["D_bar"])
-                for ca in cas
-                for a in [next((r for r in reference or [] if r["Ca"] == ca and r["Bq"] == bq), None)]
-                for b in [at(ca, bq, g)]
-                if a and b and a["D_bar"] > 0 and a["R"] == b["R"]
-            ]
+            lone = []
+            for b in sorted((r for r in g if r["Bq"] == bq), key=lambda r: r["Ca"]):
+                a = lone_capsule(reference, b)
+                if a and a["D_bar"] > 0:
+                    lone.append((b["Ca"], b["D_bar_cap"] / a["D_bar"]))
             if lone:
                 lines.append(
                     f"phi = {phi:g}, Bq = {bq:g}: ⟨D̄⟩ (converged capsules) / one capsule of the same R at Ca "
