@@ -796,8 +796,8 @@ pub const SUMMARY_COLUMNS: [&str; 36] = [
 ///
 /// ⟨D̄⟩, ⟨t_L⟩, ⟨ω⟩: the capsule average of the per-capsule fits that converged (mean ±
 /// std/√n, n = `fits_converged` of the N capsules) when N > 1, else the fit of the single
-/// capsule; `converged` is that of the fit of the capsule-averaged D(t); θ and r_i: the steady values (mean over the last fifth)
-/// averaged over capsules. Ca_eff, when the summary has none, is Ca·μ_r.
+/// capsule; `converged` is that of the fit of the capsule-averaged D(t); θ and r_i: the
+/// steady values (mean over the last fifth) averaged over capsules. Ca_eff, when the summary has none, is Ca·μ_r.
 pub fn summary_values(s: &serde_json::Value) -> Vec<f64> {
     let num = |v: Option<&serde_json::Value>| {
         v.and_then(|v| v.as_f64().or_else(|| v.as_bool().map(|b| b as u8 as f64)))
