@@ -319,6 +319,14 @@ pub struct CoupledBench {
     /// The share of the timed capsule solves that the bounds stopped at the warm start,
     /// before the preconditioner was formed.
     pub move_early_stop_share: f64,
+    /// Builds of the contact's neighbour list ([`crate::contact::ContactList`]) during the
+    /// timed steps (serial runs; the contact phase above averages them with the steps that
+    /// reuse it, so time enough steps for a few builds).
+    pub contact_list_builds: u64,
+    /// The nodes with a partner within δ0 + skin and the pairs listed (from both ends), at
+    /// the list's last build.
+    pub contact_list_nodes: usize,
+    pub contact_list_pairs: usize,
     /// On several ranks: the exchanges of ghost nodes, velocities and migrating capsules
     /// (rank 0's time), rank 0's owned nodes at the end and the ghost nodes it received per
     /// step.
@@ -352,6 +360,7 @@ pub fn bench_coupled(
     }
     sys.times = Default::default();
     let moves0 = sys.move_stats;
+    let builds0 = sys.contact_list.builds;
     sys.fluid.finish();
     let t = Instant::now();
     for _ in 0..steps {
@@ -377,6 +386,7 @@ pub fn bench_coupled(
         None => vec![mine.to_vec()],
     };
     let moves = sys.move_stats;
+    let contact_list_builds = sys.contact_list.builds - builds0;
     let solves = moves.solves - moves0.solves;
     let per_solve = |v: u64| {
         if solves > 0 {
@@ -430,6 +440,9 @@ pub fn bench_coupled(
         move_iterations_mean,
         move_iterations_max,
         move_early_stop_share,
+        contact_list_builds,
+        contact_list_nodes: sys.contact_list.len().0,
+        contact_list_pairs: sys.contact_list.len().1,
         exchange_ms: per(times.exchange),
         owned_nodes,
         ghost_nodes: ghosts,
@@ -536,6 +549,14 @@ impl std::fmt::Display for CoupledBench {
                 format!("{:.1} min", r.run_hours * 60.0)
             },
         )?;
+        if r.ranks == 1 && r.capsules > 1 {
+            write!(
+                f,
+                "\ncontact: the neighbour list was built {} times in the {} timed steps \
+                 ({} nodes, {} pair ends listed)",
+                r.contact_list_builds, r.steps, r.contact_list_nodes, r.contact_list_pairs
+            )?;
+        }
         if r.move_iterations_max > 0 || r.move_early_stop_share > 0.0 {
             write!(
                 f,

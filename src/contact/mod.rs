@@ -53,7 +53,7 @@ impl ContactParams {
 }
 
 /// The box the nodes live in.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ContactBox {
     /// Box lengths (Nx, Ny, Nz).
     pub length: [f64; 3],
@@ -256,6 +256,46 @@ impl CellList {
         }
         out.sort_unstable();
         out.dedup();
+    }
+
+    /// The partners of entry `e` (node `nodes[e]`): the nodes of other capsules in the cells
+    /// around its own closer than √`reach2`, as (node, minimum-image difference x_i − x_j,
+    /// squared distance), in ascending node order (so that the sums over them have the same
+    /// order whatever the cells and the thread count). `last` and `nb` cache the neighbour
+    /// cells of the previous entry (entries in cell order share them).
+    #[allow(clippy::too_many_arguments)]
+    fn partners(
+        &self,
+        e: usize,
+        pos: &[[f64; 3]],
+        owner: &[u32],
+        bx: &ContactBox,
+        reach2: f64,
+        last: &mut usize,
+        nb: &mut Vec<usize>,
+        out: &mut Vec<(usize, [f64; 3], f64)>,
+    ) {
+        let i = self.nodes[e];
+        let xi = &pos[i];
+        let c = self.cell_of[e];
+        if c != *last {
+            self.neighbours(c, nb);
+            *last = c;
+        }
+        out.clear();
+        for &c in nb.iter() {
+            for &j in &self.nodes[self.start[c]..self.start[c + 1]] {
+                if owner[j] == owner[i] {
+                    continue;
+                }
+                let d = diff(xi, &pos[j], bx);
+                let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+                if r2 < reach2 {
+                    out.push((j, d, r2));
+                }
+            }
+        }
+        out.sort_unstable_by_key(|q| q.0);
     }
 }
 
@@ -521,27 +561,7 @@ pub fn contact_forces_counted(
         .map_init(
             || (usize::MAX, Vec::new(), Vec::new()),
             |(last, nb, partners), e| {
-                let i = cells.nodes[e];
-                let xi = &pos[i];
-                let c = cells.cell_of[e];
-                if c != *last {
-                    cells.neighbours(c, nb);
-                    *last = c;
-                }
-                partners.clear();
-                for &c in nb.iter() {
-                    for &j in &cells.nodes[cells.start[c]..cells.start[c + 1]] {
-                        if owner[j] == owner[i] {
-                            continue;
-                        }
-                        let d = diff(xi, &pos[j], bx);
-                        let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-                        if r2 < range2 {
-                            partners.push((j, d, r2));
-                        }
-                    }
-                }
-                partners.sort_unstable_by_key(|q| q.0);
+                cells.partners(e, pos, owner, bx, range2, last, nb, partners);
                 let mut acc = [0.0; 3];
                 let mut gap2 = f64::INFINITY;
                 for &(_, d, r2) in partners.iter() {
@@ -566,22 +586,239 @@ pub fn contact_forces_counted(
         }
     }
     s.min_gap = s.min_gap.sqrt();
-    if let Some((lo, hi)) = bx.walls {
-        s.wall_nodes = out
+    s.wall_nodes = wall_forces(pos, bx, p, out, counted);
+    s
+}
+
+/// Adds the node–wall repulsion to `out`; returns the number of counted nodes it acts on.
+fn wall_forces(
+    pos: &[[f64; 3]],
+    bx: &ContactBox,
+    p: &ContactParams,
+    out: &mut [[f64; 3]],
+    counted: impl Fn(usize) -> bool + Sync,
+) -> usize {
+    let Some((lo, hi)) = bx.walls else {
+        return 0;
+    };
+    out.par_iter_mut()
+        .zip(pos.par_iter())
+        .enumerate()
+        .map(|(i, (f, x))| {
+            let (ml, mh) = (
+                p.magnitude((x[2] - lo).max(1e-12)),
+                p.magnitude((hi - x[2]).max(1e-12)),
+            );
+            f[2] += ml - mh;
+            (counted(i) && (ml != 0.0 || mh != 0.0)) as usize
+        })
+        .sum()
+}
+
+/// The skin of the serial runs' [`ContactList`] (Δx): the list holds the pairs within
+/// δ0 + skin and is rebuilt when a node has moved half the skin since the last build. With
+/// the paper's δ0 = 1 Δx a skin of ½ Δx keeps the list about (1.5)³ ≈ 3.4 times the pairs in
+/// range, and a node moving at the wall speed of a 128³ run (about 0.01 Δx per step) lets it
+/// stand for about 25 steps. The skin changes no result, only how often the list is built.
+pub const LIST_SKIN: f64 = 0.5;
+
+/// A Verlet neighbour list for the contact forces (Verlet 1967; Allen & Tildesley, *Computer
+/// Simulation of Liquids*, §5.3): the pairs of nodes of different capsules closer than
+/// δ0 + skin, found with the broad phase and cell list of [`contact_forces`], kept until some
+/// node has moved more than half the skin from where it was at the build. Until then every
+/// pair closer than δ0 is in the list (two nodes approach each other by at most twice the
+/// largest displacement), so [`ContactList::forces`] sums, for each node, the terms of its
+/// partners closer than δ0 in ascending node order from the same minimum-image differences:
+/// bitwise the forces and statistics of [`contact_forces`], without its search in most
+/// steps. A change of the node count, the owners, the box or the range rebuilds the list.
+#[derive(Clone, Debug)]
+pub struct ContactList {
+    skin: f64,
+    /// The positions, owners, box and reach (δ0 + skin) of the last build.
+    at: Vec<[f64; 3]>,
+    owner: Vec<u32>,
+    bx: Option<ContactBox>,
+    reach: f64,
+    /// The nodes with a partner within the reach, in cell order, and the partners of
+    /// `nodes[e]`, `partners[start[e]..start[e + 1]]`, in ascending node order.
+    nodes: Vec<u32>,
+    start: Vec<usize>,
+    partners: Vec<u32>,
+    /// Builds and evaluations so far.
+    pub builds: u64,
+    pub steps: u64,
+}
+
+impl ContactList {
+    /// An empty list with the given skin (Δx; 0 rebuilds it at every step in which a node
+    /// moved).
+    pub fn new(skin: f64) -> Self {
+        assert!(skin >= 0.0 && skin.is_finite(), "skin {skin}");
+        Self {
+            skin,
+            at: Vec::new(),
+            owner: Vec::new(),
+            bx: None,
+            reach: f64::NAN,
+            nodes: Vec::new(),
+            start: vec![0],
+            partners: Vec::new(),
+            builds: 0,
+            steps: 0,
+        }
+    }
+
+    /// Whether the list was built for other nodes, owners, box or range.
+    fn other(&self, pos: &[[f64; 3]], owner: &[u32], bx: &ContactBox, reach: f64) -> bool {
+        self.bx != Some(*bx)
+            || self.reach != reach
+            || self.at.len() != pos.len()
+            || self.owner != owner
+    }
+
+    /// The largest squared displacement a node may have since the build while the list still
+    /// holds every pair closer than the range: (½ skin)², less 10⁻⁹ of it for the rounding of
+    /// the build's distances.
+    fn limit2(&self) -> f64 {
+        let lim = 0.5 * self.skin * (1.0 - 1e-9);
+        lim * lim
+    }
+
+    /// The nodes with a partner within the reach at the last build, and the pairs listed
+    /// (each counted from both ends).
+    pub fn len(&self) -> (usize, usize) {
+        (self.nodes.len(), self.partners.len())
+    }
+
+    /// Whether the list holds no pairs.
+    pub fn is_empty(&self) -> bool {
+        self.partners.is_empty()
+    }
+
+    fn build(&mut self, pos: &[[f64; 3]], owner: &[u32], bx: &ContactBox, reach: f64) {
+        self.builds += 1;
+        self.at.clear();
+        self.at.extend_from_slice(pos);
+        self.owner.clear();
+        self.owner.extend_from_slice(owner);
+        self.bx = Some(*bx);
+        self.reach = reach;
+        self.nodes.clear();
+        self.start.clear();
+        self.start.push(0);
+        self.partners.clear();
+        if owner.iter().all(|&o| o == owner[0]) {
+            return; // one capsule (or none): no pairs
+        }
+        let members = candidates(pos, owner, bx, reach);
+        let cells = CellList::new(pos, &members, bx, reach);
+        let reach2 = reach * reach;
+        let lists: Vec<(u32, Vec<u32>)> = (0..cells.nodes.len())
+            .into_par_iter()
+            .map_init(
+                || (usize::MAX, Vec::new(), Vec::new()),
+                |(last, nb, partners), e| {
+                    cells.partners(e, pos, owner, bx, reach2, last, nb, partners);
+                    let js = partners.iter().map(|q| q.0 as u32).collect();
+                    (cells.nodes[e] as u32, js)
+                },
+            )
+            .filter(|(_, js): &(u32, Vec<u32>)| !js.is_empty())
+            .collect();
+        for (i, js) in lists {
+            self.nodes.push(i);
+            self.partners.extend(js);
+            self.start.push(self.partners.len());
+        }
+    }
+
+    /// The contact forces on every node (overwrites `out`), as [`contact_forces`] computes
+    /// them (bitwise), from the list, rebuilt first where it is stale.
+    pub fn forces(
+        &mut self,
+        pos: &[[f64; 3]],
+        owner: &[u32],
+        bx: &ContactBox,
+        p: &ContactParams,
+        out: &mut [[f64; 3]],
+    ) -> ContactStats {
+        assert_eq!(pos.len(), owner.len());
+        assert_eq!(pos.len(), out.len());
+        self.steps += 1;
+        let reach = p.range + self.skin;
+        // One pass over every node: the wall force into `out` (as `contact_forces` leaves it
+        // on a node without partners, 0 + the wall term), and whether the node moved too far
+        // for the list (a non-finite node counts as moved).
+        let walls = bx.walls;
+        let wall = |z: f64| match walls {
+            Some((lo, hi)) => {
+                let (ml, mh) = (
+                    p.magnitude((z - lo).max(1e-12)),
+                    p.magnitude((hi - z).max(1e-12)),
+                );
+                (ml - mh, ml != 0.0 || mh != 0.0)
+            }
+            None => (0.0, false),
+        };
+        let other = self.other(pos, owner, bx, reach);
+        let (at, lim2) = (&self.at, self.limit2());
+        let (wall_nodes, moved) = out
             .par_iter_mut()
             .zip(pos.par_iter())
             .enumerate()
+            .with_min_len(4096)
             .map(|(i, (f, x))| {
-                let (ml, mh) = (
-                    p.magnitude((x[2] - lo).max(1e-12)),
-                    p.magnitude((hi - x[2]).max(1e-12)),
-                );
-                f[2] += ml - mh;
-                (counted(i) && (ml != 0.0 || mh != 0.0)) as usize
+                let (w, acts) = wall(x[2]);
+                *f = [0.0, 0.0, 0.0 + w];
+                let moved = !other && {
+                    let q = &at[i];
+                    let d2 = (x[0] - q[0]).powi(2) + (x[1] - q[1]).powi(2) + (x[2] - q[2]).powi(2);
+                    d2 > lim2 || d2.is_nan()
+                };
+                (acts as usize, moved)
             })
-            .sum();
+            .reduce(|| (0, false), |a, b| (a.0 + b.0, a.1 || b.1));
+        if other || moved {
+            self.build(pos, owner, bx, reach);
+        }
+        let range2 = p.range * p.range;
+        let per_entry: Vec<([f64; 3], usize, f64)> = (0..self.nodes.len())
+            .into_par_iter()
+            .with_min_len(64)
+            .map(|e| {
+                let xi = &pos[self.nodes[e] as usize];
+                let (mut acc, mut n, mut gap2) = ([0.0; 3], 0, f64::INFINITY);
+                for &j in &self.partners[self.start[e]..self.start[e + 1]] {
+                    let d = diff(xi, &pos[j as usize], bx);
+                    let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+                    if r2 < range2 {
+                        n += 1;
+                        gap2 = gap2.min(r2);
+                        let r = r2.sqrt();
+                        let m = p.magnitude(r);
+                        for k in 0..3 {
+                            acc[k] += m * d[k] / r;
+                        }
+                    }
+                }
+                (acc, n, gap2)
+            })
+            .collect();
+        let mut s = PartialContactStats::default();
+        for (&i, r) in self.nodes.iter().zip(&per_entry) {
+            let i = i as usize;
+            // the pairs' sum, then the wall term added to it, as `contact_forces` does
+            out[i] = r.0;
+            if walls.is_some() {
+                out[i][2] += wall(pos[i][2]).0;
+            }
+            s.pair_ends += r.1;
+            s.min_gap = s.min_gap.min(r.2);
+        }
+        s.min_gap = s.min_gap.sqrt();
+        s.wall_nodes = wall_nodes;
+        s.finish()
     }
-    s
 }
 
 /// Smallest distance between nodes of different capsules, looked for up to `cutoff` (a cell
@@ -958,6 +1195,106 @@ mod tests {
             .flatten()
             .zip(b.iter().flatten())
             .all(|(x, y)| x.to_bits() == y.to_bits()));
+    }
+
+    /// The neighbour list gives bitwise the forces and statistics of the search at every step
+    /// while nodes drift (each by a random step, each capsule by its own velocity, some across
+    /// the periodic boundary), with 1 and 3 threads; it is built far fewer times than it is
+    /// used, and again when it must be: after a jump larger than the skin, a change of owners
+    /// and of the box.
+    #[test]
+    fn the_neighbour_list_gives_the_searchs_forces_bitwise() {
+        let p = ContactParams {
+            range: 1.0,
+            strength: 0.05,
+        };
+        let mut bx = ContactBox {
+            length: [16.0, 14.0, 12.0],
+            periodic: [true, true, false],
+            walls: Some((-0.5, 11.5)),
+        };
+        let mut r = Rng(11);
+        let (mut pos, mut owner) = spheres(&mut r, 14, 300, bx.length, true);
+        let count = 14;
+        let vel: Vec<[f64; 3]> = (0..count)
+            .map(|_| std::array::from_fn(|k| if k == 2 { 0.0 } else { 0.02 * (r.next() - 0.5) }))
+            .collect();
+        let same = |a: &[[f64; 3]], b: &[[f64; 3]]| {
+            a.iter()
+                .flatten()
+                .zip(b.iter().flatten())
+                .all(|(x, y)| x.to_bits() == y.to_bits())
+        };
+        for threads in [1, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let mut list = ContactList::new(LIST_SKIN);
+            let (mut a, mut b) = (vec![[0.0; 3]; pos.len()], vec![[0.0; 3]; pos.len()]);
+            let mut x = pos.clone();
+            let mut pairs = 0;
+            for step in 0..120 {
+                let (sa, sb) = pool.install(|| {
+                    (
+                        contact_forces(&x, &owner, &bx, &p, &mut a),
+                        list.forces(&x, &owner, &bx, &p, &mut b),
+                    )
+                });
+                assert!(same(&a, &b), "step {step}, {threads} threads");
+                assert_eq!(sa.pairs, sb.pairs);
+                assert_eq!(sa.min_gap.to_bits(), sb.min_gap.to_bits());
+                assert_eq!(sa.wall_nodes, sb.wall_nodes);
+                pairs += sa.pairs;
+                for (q, &o) in x.iter_mut().zip(&owner) {
+                    for k in 0..3 {
+                        q[k] += vel[o as usize][k] + 0.004 * (r.next() - 0.5);
+                    }
+                }
+            }
+            assert!(pairs > 500, "too few pairs to test: {pairs}");
+            // 120 steps of at most 0.012 Δx per step and axis: rebuilt every dozen steps or so
+            assert!(
+                list.builds >= 3 && list.builds <= 30,
+                "{} builds in 120 steps",
+                list.builds
+            );
+            // a jump of one node beyond half the skin rebuilds it
+            let builds = list.builds;
+            x[7][0] += 0.3;
+            list.forces(&x, &owner, &bx, &p, &mut b);
+            assert_eq!(list.builds, builds + 1);
+            contact_forces(&x, &owner, &bx, &p, &mut a);
+            assert!(same(&a, &b));
+            // so do new owners (two capsules merged) and a new box
+            let mut merged = owner.clone();
+            merged.iter_mut().filter(|o| **o == 1).for_each(|o| *o = 0);
+            list.forces(&x, &merged, &bx, &p, &mut b);
+            assert_eq!(list.builds, builds + 2);
+            contact_forces(&x, &merged, &bx, &p, &mut a);
+            assert!(same(&a, &b));
+            let mut wider = bx;
+            wider.length[0] += 1.0;
+            list.forces(&x, &owner, &wider, &p, &mut b);
+            assert_eq!(list.builds, builds + 3);
+        }
+        // skin 0: rebuilt whenever anything moved, still the same forces
+        let mut list = ContactList::new(0.0);
+        let mut a = vec![[0.0; 3]; pos.len()];
+        let mut b = a.clone();
+        for step in 0..3 {
+            contact_forces(&pos, &owner, &bx, &p, &mut a);
+            list.forces(&pos, &owner, &bx, &p, &mut b);
+            assert!(same(&a, &b));
+            assert_eq!(list.builds, step + 1);
+            pos.iter_mut().for_each(|q| q[1] += 1e-3);
+        }
+        // one capsule: walls only
+        owner.fill(0);
+        bx.walls = Some((0.4, 11.0));
+        contact_forces(&pos, &owner, &bx, &p, &mut a);
+        let s = list.forces(&pos, &owner, &bx, &p, &mut b);
+        assert!(same(&a, &b) && s.pairs == 0 && s.wall_nodes > 0);
     }
 
     #[test]

@@ -63,6 +63,10 @@ pub struct State {
     pub(crate) contact_box: ContactBox,
     pub(crate) owner: Vec<u32>,
     pub contact_forces: Vec<[f64; 3]>,
+    /// The serial body's neighbour list of the contact ([`crate::contact::ContactList`]:
+    /// bitwise the forces of a search at every step, rebuilt when a node has moved half
+    /// its skin).
+    pub contact_list: crate::contact::ContactList,
     /// What the last contact pass found.
     pub contact_stats: ContactStats,
     pub(crate) spread_buffers: ibm::SpreadBuffers,
@@ -211,6 +215,7 @@ impl Coupled {
             contact_box,
             owner,
             contact_forces: vec![[0.0; 3]; n],
+            contact_list: crate::contact::ContactList::new(crate::contact::LIST_SKIN),
             contact_stats: ContactStats::default(),
             spread_buffers: ibm::SpreadBuffers::default(),
             viscous_move: crate::config::Ibm::default().viscous_move(),

@@ -2,7 +2,6 @@
 //! (threads within it). Each phase of [`super::Coupled::step`] works on all nodes at once.
 
 use super::{Phases, State};
-use crate::contact::contact_forces;
 use crate::ibm::{FusedSpread, WallError};
 
 /// Every capsule, the whole lattice, one process.
@@ -25,7 +24,7 @@ impl Phases for Serial {
     }
 
     fn contact(&mut self, s: &mut State) -> f64 {
-        s.contact_stats = contact_forces(
+        s.contact_stats = s.contact_list.forces(
             s.capsules.positions(),
             &s.owner,
             &s.contact_box,
