@@ -989,6 +989,10 @@ pub struct Limits {
     pub volume_error: f64,
     /// Smallest distance between nodes of different capsules, in Δx (0 disables this test).
     pub min_gap: f64,
+    /// Largest amplitude of a staggered momentum mode (momentum along an axis alternating
+    /// from plane to plane, [`crate::fluid::FieldStats::staggered`]) over the largest fluid
+    /// speed (0 disables this test).
+    pub staggered_mode: f64,
 }
 
 impl Default for Limits {
@@ -999,6 +1003,7 @@ impl Default for Limits {
             mass_drift: 1e-6,
             volume_error: 0.05,
             min_gap: 0.05,
+            staggered_mode: 0.05,
         }
     }
 }
@@ -1007,6 +1012,15 @@ impl Limits {
     /// The first limit outside its allowed range, as (key under `stability.`, message).
     pub fn check(&self) -> Result<(), (&'static str, String)> {
         let open01 = |v: f64| v.is_finite() && v > 0.0 && v < 1.0;
+        if !(self.staggered_mode.is_finite() && (0.0..1.0).contains(&self.staggered_mode)) {
+            return Err((
+                "staggered_mode",
+                format!(
+                    "must be in [0, 1) of the largest fluid speed (0 disables), got {}",
+                    self.staggered_mode
+                ),
+            ));
+        }
         for (key, v) in [
             ("density_band", self.density_band),
             ("mass_drift", self.mass_drift),

@@ -122,6 +122,100 @@ fn density_out_of_band_from_a_strong_force_blob() {
     eprintln!("{e}");
 }
 
+/// A staggered momentum mode (u_x alternating in sign from plane to plane along x, uniform
+/// across) is an invariant of the lattice Boltzmann step up to its sign, whatever the relaxation
+/// time: streaming moves each population with c_x = ±1 one plane, flipping its sign in the
+/// alternating sum, and the collision conserves momentum. So after 40 steps the mode keeps its
+/// amplitude to round-off at τ = 0.8 and 1, on a uniform flow, while a shear wave of the same
+/// size decays as exp(−ν k² t). The check stops a flow in which the mode exceeds 5 % of the
+/// largest speed, and passes it at 1 %.
+#[test]
+fn a_staggered_momentum_mode_is_undamped_and_stops_the_run() {
+    use capsflow::lattice::{equilibrium_shifted, Q};
+    let size = [16, 8, 8];
+    let n = 16 * 8 * 8;
+    let set = |fl: &mut Box<dyn capsflow::solver::FluidSolver>,
+               u: &dyn Fn(usize, usize) -> [f64; 3]| {
+        let mut bytes = fl.export_populations();
+        for z in 0..8 {
+            for y in 0..8 {
+                for x in 0..16 {
+                    let idx = fl.index(x, y, z);
+                    let f = equilibrium_shifted(0.0, u(x, y));
+                    for (i, v) in f.iter().enumerate().take(Q) {
+                        let at = (i * n + idx) * 8;
+                        bytes[at..at + 8].copy_from_slice(&v.to_le_bytes());
+                    }
+                }
+            }
+        }
+        fl.import_populations(&bytes, 0).unwrap();
+    };
+    let alt = |x: usize| if x.is_multiple_of(2) { 1.0 } else { -1.0 };
+    for tau in [0.8, 1.0] {
+        let mut fl = new_fluid(Precision::F64, size, tau, ZBoundary::Periodic);
+        set(&mut fl, &|x, _| [1e-3 * alt(x), 1e-2, 0.0]);
+        let s0 = scan_fluid(&*fl).staggered;
+        assert_eq!(s0.1, 0);
+        assert!((s0.0 / 1e-3 - 1.0).abs() < 1e-12, "{s0:?}");
+        for _ in 0..40 {
+            fl.step();
+        }
+        let s = scan_fluid(&*fl);
+        assert!(
+            (s.staggered.0 / s0.0 - 1.0).abs() < 1e-9,
+            "τ = {tau}: {:?}",
+            s.staggered
+        );
+        let e = check_fluid(&s, fl.mass(), &Limits::default(), When::step(40)).unwrap_err();
+        assert_eq!(e.kind, Kind::StaggeredMode, "{e}");
+        assert!((e.value - 0.0995).abs() < 1e-3, "{e}");
+        assert_message(
+            &e,
+            &[
+                "staggered momentum mode along x",
+                "the whole lattice",
+                "peskin4",
+            ],
+        );
+        // a shear wave u_x = A sin(2π y / 8) of the same amplitude decays
+        set(&mut fl, &|_, y| {
+            [
+                1e-3 * (std::f64::consts::TAU * y as f64 / 8.0).sin(),
+                1e-2,
+                0.0,
+            ]
+        });
+        let before = scan_fluid(&*fl).max_speed;
+        for _ in 0..40 {
+            fl.step();
+        }
+        let nu = (tau - 0.5) / 3.0;
+        let k = std::f64::consts::TAU / 8.0;
+        let after = scan_fluid(&*fl);
+        let amp = (after.max_speed.powi(2) - 1e-4).max(0.0).sqrt();
+        assert!(before > 1e-2 && after.staggered.0 < 1e-15, "{after:?}");
+        assert!(
+            amp < 1e-3 * (-nu * k * k * 40.0).exp() * 1.2,
+            "τ = {tau}: shear wave {amp}"
+        );
+        // at 1 % of the largest speed the check passes
+        set(&mut fl, &|x, _| [1e-4 * alt(x), 1e-2, 0.0]);
+        assert!(check_fluid(
+            &scan_fluid(&*fl),
+            fl.mass(),
+            &Limits::default(),
+            When::step(0)
+        )
+        .is_ok());
+    }
+    // along an odd axis there is no such mode: a uniform flow there is not reported
+    let mut fl = new_fluid(Precision::F64, [7, 6, 5], 1.0, ZBoundary::Periodic);
+    fl.init_uniform([1e-2, 0.0, 1e-2]);
+    let s = scan_fluid(&*fl);
+    assert_eq!(s.staggered.0, 0.0, "{:?}", s.staggered);
+}
+
 #[test]
 fn mass_drift_is_reported() {
     let mut fl = new_fluid(Precision::F64, [6, 6, 6], 1.0, ZBoundary::Periodic);

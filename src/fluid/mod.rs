@@ -844,7 +844,7 @@ impl<S: Storage> Fluid<S> {
     /// Mass, momentum, speed and density extremes of the whole lattice in the canonical order
     /// of [`stats`] (thread-count independent).
     pub fn stats(&self) -> FieldStats {
-        FieldStats::combine(self.nx, &self.row_stats(0..self.ny * self.nz))
+        FieldStats::combine(self.nx, self.ny, &self.row_stats(0..self.ny * self.nz))
     }
 
     /// Total mass Σρ ([`Self::stats`]).

@@ -23,11 +23,14 @@ pub struct RowStats {
     pub rho_max: (f64, u32),
     /// The first cell whose density or velocity is not finite: (x, ρ, |u|).
     pub non_finite: Option<(u32, f64, f64)>,
+    /// Σ (−1)^x j_x over the row, in x order: its share of the staggered mode along x
+    /// ([`FieldStats::staggered`]).
+    pub staggered_x: f64,
 }
 
 impl RowStats {
     /// Values per row in [`Self::to_f64s`].
-    pub const LEN: usize = 13;
+    pub const LEN: usize = 14;
 
     /// An empty row (the identity of the scan).
     pub fn empty() -> Self {
@@ -38,6 +41,7 @@ impl RowStats {
             rho_min: (f64::INFINITY, 0),
             rho_max: (f64::NEG_INFINITY, 0),
             non_finite: None,
+            staggered_x: 0.0,
         }
     }
 
@@ -53,6 +57,7 @@ impl RowStats {
             for a in 0..3 {
                 s.momentum[a] += j[a];
             }
+            s.staggered_x += if x.is_multiple_of(2) { j[0] } else { -j[0] };
             let u = [
                 (j[0] - 0.5 * force[0]) / rho,
                 (j[1] - 0.5 * force[1]) / rho,
@@ -101,6 +106,7 @@ impl RowStats {
             nf,
             nf_rho,
             nf_speed,
+            self.staggered_x,
         ]);
     }
 
@@ -113,6 +119,7 @@ impl RowStats {
             rho_min: (v[6], v[7] as u32),
             rho_max: (v[8], v[9] as u32),
             non_finite: (v[10] >= 0.0).then(|| (v[10] as u32, v[11], v[12])),
+            staggered_x: v[13],
         }
     }
 }
@@ -128,12 +135,20 @@ pub struct FieldStats {
     pub rho_max: (f64, usize),
     /// The first non-finite cell in index order: (cell, ρ, |u|).
     pub non_finite: Option<(usize, f64, f64)>,
+    /// The staggered momentum modes, Σ_cells (−1)^{x_a} j_a for a = x, y, z (the momentum
+    /// along each axis alternating in sign from plane to plane along it, uniform across the
+    /// other two). At the wave number π along a and 0 across, the lattice Boltzmann step leaves
+    /// that mode's momentum unchanged up to its sign, whatever the collision (it conserves j,
+    /// and streaming by c_a = ±1 flips the sign), so the viscosity does not damp it: a kernel
+    /// without the even–odd condition (the two-point one) can feed it
+    /// ([`crate::sim::stability`]).
+    pub staggered: [f64; 3],
 }
 
 impl FieldStats {
     /// Combines row records given in global row order (row r = y + ny z covers cells
     /// nx r … nx r + nx − 1); ties go to the lower cell index.
-    pub fn combine<'a>(nx: usize, rows: impl IntoIterator<Item = &'a RowStats>) -> Self {
+    pub fn combine<'a>(nx: usize, ny: usize, rows: impl IntoIterator<Item = &'a RowStats>) -> Self {
         let mut out = Self {
             mass: 0.0,
             momentum: [0.0; 3],
@@ -141,13 +156,18 @@ impl FieldStats {
             rho_min: (f64::INFINITY, 0),
             rho_max: (f64::NEG_INFINITY, 0),
             non_finite: None,
+            staggered: [0.0; 3],
         };
+        let sign = |k: usize| if k.is_multiple_of(2) { 1.0 } else { -1.0 };
         for (r, s) in rows.into_iter().enumerate() {
             let cell = |x: u32| nx * r + x as usize;
             out.mass += s.mass;
             for a in 0..3 {
                 out.momentum[a] += s.momentum[a];
             }
+            out.staggered[0] += s.staggered_x;
+            out.staggered[1] += sign(r % ny) * s.momentum[1];
+            out.staggered[2] += sign(r / ny) * s.momentum[2];
             if s.speed.0 > out.max_speed.0 {
                 out.max_speed = (s.speed.0, cell(s.speed.1));
             }
@@ -193,7 +213,7 @@ mod tests {
             assert_eq!(a.speed.1, b.speed.1);
             assert_eq!(a.non_finite.map(|v| v.0), b.non_finite.map(|v| v.0));
         }
-        let s = FieldStats::combine(5, &back);
+        let s = FieldStats::combine(5, 2, &back);
         // The NaN cell (row 2, x = 3) is the first non-finite one and holds the "largest" speed.
         assert_eq!(s.non_finite.map(|v| v.0), Some(2 * 5 + 3));
         assert_eq!(s.max_speed, (f64::INFINITY, 13));

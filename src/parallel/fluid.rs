@@ -323,7 +323,7 @@ impl<S: Storage> FluidSolver for DistributedFluid<S> {
         self.local.init_uniform(u)
     }
     fn stats(&self) -> FieldStats {
-        FieldStats::combine(self.size[0], &self.global_rows())
+        FieldStats::combine(self.size[0], self.size[1], &self.global_rows())
     }
     fn mass(&self) -> f64 {
         self.stats().mass

@@ -11,6 +11,7 @@
 //! | density ρ | output times | ∣ρ − 1∣ ≤ `density_band` (0.1) |
 //! | local Mach number ∣u∣/c_s | output times | ≤ `max_mach` (0.3) |
 //! | total mass drift ∣M/M0 − 1∣ | output times | ≤ `mass_drift` (1e-6) |
+//! | staggered momentum mode ∣Σ (−1)^{x_a} j_a∣/N along each axis | output times | ≤ `staggered_mode` (0.05) of the largest ∣u∣ |
 //! | NaN/Inf membrane node | every step (O(nodes)) | none allowed |
 //! | node leaving the fluid | every step ([`crate::ibm::check_inside`]) | kernel stencil between the walls |
 //! | capsule volume error ∣V/V0 − 1∣ | output times | ≤ `volume_error` (0.05) |
@@ -31,6 +32,17 @@
 //! ([`crate::contact`]) grows as 1/d² below δ0 = 1 Δx and keeps nodes of different capsules
 //! at d ≳ 0.3 Δx in a stable run; a node at 0.05 Δx of another capsule's node (where the
 //! repulsion is 400 ε̄) or inside another capsule means the contact has failed.
+//!
+//! **The staggered mode.** Σ_x (−1)^x j_x over a periodic box of even Nx only changes sign in a
+//! lattice Boltzmann step, whatever the collision (streaming moves the populations with
+//! c_x = ±1 by one plane, and the collision conserves momentum); only the alternating part of
+//! the force changes it. Viscosity does not damp it, and a kernel without the even–odd
+//! condition (Σ_even φ = Σ_odd φ = ½; the two-point kernel has weights 1 − f and f) both spreads
+//! force into it and reads velocity from it. In the dense elastic suspensions of
+//! docs/results.md it grew by about 0.13 % per step until it swamped the flow (6.5× the wall
+//! speed after 15 000 steps). A healthy run keeps it below 10⁻⁵ of the largest speed (the
+//! dilute and viscous runs there); at 2 % the measured rheology was still within 1 % of a
+//! run without it. So the limit, 5 %, stops a run before the mode changes its results much.
 //!
 //! **Diagnosis.** Whichever check stops a run, the failing state can point to a cause of its
 //! own ([`Instability::diagnosis`]): with membrane viscosity, a viscous tension that alternates
@@ -94,6 +106,7 @@ pub enum Kind {
     Density,
     Mach,
     MassDrift,
+    StaggeredMode,
     VolumeError,
     NodeOutside,
     Overlap,
@@ -268,6 +281,12 @@ const CAUSE_VOLUME: &str = "the membrane forces are too stiff for the time step 
 const CAUSE_WALL: &str = "the capsule is too close to a wall or stretched to it (Ca or the shear too large for the \
     gap) or pushed there by an external force; place it farther from the walls, use a taller box or a narrower IB \
     kernel";
+const CAUSE_STAGGERED: &str = "the fluid's momentum along one axis alternates in sign from lattice plane to lattice \
+    plane across the whole box. The lattice Boltzmann step leaves that mode unchanged up to its sign for every collision \
+    (it is a staggered invariant of the streaming), so the viscosity does not damp it, and a kernel without the even–odd \
+    condition (the two-point and 3-point kernels: their weights on even and odd cells differ) couples the membrane nodes \
+    to it: in dense suspensions the coupled step can feed it until it swamps the flow (docs/results.md). The outputs up \
+    to here hold; ibm.kernel = \"peskin4\" satisfies the even–odd condition, so its nodes neither feed nor feel the mode";
 const CAUSE_OVERLAP: &str = "the contact repulsion failed to keep the capsules apart: the time step is too large for \
     the contact stiffness ε̄ = (100/3) k_S (lower Re or raise R), capsules were placed too close, or they are \
     driven together too hard (external node forces, high shear)";
@@ -287,6 +306,9 @@ pub struct FluidScan {
     pub non_finite: Option<(usize, f64, f64)>,
     /// Total mass ([`FluidSolver::mass`]).
     pub mass: f64,
+    /// The largest staggered momentum mode per cell, ∣Σ (−1)^{x_a} j_a∣ / N, and its axis a
+    /// (the first of equal ones; [`crate::fluid::FieldStats::staggered`]).
+    pub staggered: (f64, usize),
 }
 
 /// Scans the lattice ([`FluidSolver::stats`]: rows in parallel, combined in index order, so
@@ -302,7 +324,27 @@ pub fn scan_fluid(fl: &dyn FluidSolver) -> FluidScan {
         rho_max: s.rho_max,
         non_finite: s.non_finite,
         mass: s.mass,
+        staggered: staggered_amplitude(&s, fl.size()),
     }
+}
+
+/// The largest of the three staggered modes of `s` per cell and its axis. Only axes with an
+/// even number of cells count: along an odd one the alternating sign does not close around
+/// the periodic box, there is no such invariant, and a uniform flow would show as 1/n of it.
+fn staggered_amplitude(s: &crate::fluid::FieldStats, size: [usize; 3]) -> (f64, usize) {
+    let n = size.iter().product::<usize>().max(1) as f64;
+    (0..3).fold((0.0, 0), |best, a| {
+        let v = if size[a].is_multiple_of(2) {
+            s.staggered[a].abs() / n
+        } else {
+            0.0
+        };
+        if v > best.0 {
+            (v, a)
+        } else {
+            best
+        }
+    })
 }
 
 fn cell(size: [usize; 3], index: usize) -> Location {
@@ -361,6 +403,23 @@ pub fn check_fluid(s: &FluidScan, m0: f64, lim: &Limits, at: When) -> Result<(),
             format!("≤ {} ([stability] max_mach)", lim.max_mach),
             cell(s.size, s.max_speed_cell),
             CAUSE_MACH,
+        ));
+    }
+    if lim.staggered_mode > 0.0
+        && s.max_speed > 0.0
+        && s.staggered.0 > lim.staggered_mode * s.max_speed
+    {
+        return Err(fail(
+            Kind::StaggeredMode,
+            [
+                "staggered momentum mode along x (Σ (−1)^x j_x / N) over the largest fluid speed",
+                "staggered momentum mode along y (Σ (−1)^y j_y / N) over the largest fluid speed",
+                "staggered momentum mode along z (Σ (−1)^z j_z / N) over the largest fluid speed",
+            ][s.staggered.1],
+            s.staggered.0 / s.max_speed,
+            format!("≤ {} ([stability] staggered_mode)", lim.staggered_mode),
+            Location::Lattice,
+            CAUSE_STAGGERED,
         ));
     }
     let drift = s.mass / m0 - 1.0;
