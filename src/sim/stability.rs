@@ -40,7 +40,7 @@
 //! condition (Σ_even φ = Σ_odd φ = ½; the two-point kernel has weights 1 − f and f) both spreads
 //! force into it and reads velocity from it. In the dense elastic suspensions of
 //! docs/results.md it grew by about 0.13 % per step until it swamped the flow (6.5× the wall
-//! speed after 15 000 steps). A healthy run keeps it below 10⁻⁵ of the largest speed (the
+//! speed after 15 000 steps). A healthy run keeps it below 10⁻⁴ of the largest speed (the
 //! dilute and viscous runs there); at 2 % the measured rheology was still within 1 % of a
 //! run without it. So the limit, 5 %, stops a run before the mode changes its results much.
 //!
