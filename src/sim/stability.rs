@@ -41,8 +41,9 @@
 //! force into it and reads velocity from it. In the dense elastic suspensions of
 //! docs/results.md it grew by about 0.13 % per step until it swamped the flow (6.5× the wall
 //! speed after 15 000 steps). A healthy run keeps it below 10⁻⁴ of the largest speed (the
-//! dilute and viscous runs there); at 2 % the measured rheology was still within 1 % of a
-//! run without it. So the limit, 5 %, stops a run before the mode changes its results much.
+//! dilute and viscous runs there); at 0.3 % the measured rheology was within 1 % of a run
+//! whose mode stayed 30 times smaller. The limit, 5 %, stops a run where the mode has become a
+//! visible part of the flow, a few t* before it swamps it.
 //!
 //! **Diagnosis.** Whichever check stops a run, the failing state can point to a cause of its
 //! own ([`Instability::diagnosis`]): with membrane viscosity, a viscous tension that alternates
