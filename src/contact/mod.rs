@@ -566,11 +566,7 @@ pub fn contact_forces_counted(
                 let mut gap2 = f64::INFINITY;
                 for &(_, d, r2) in partners.iter() {
                     gap2 = gap2.min(r2);
-                    let r = r2.sqrt();
-                    let m = p.magnitude(r);
-                    for k in 0..3 {
-                        acc[k] += m * d[k] / r;
-                    }
+                    add_pair(&mut acc, &d, r2, p);
                 }
                 (acc, partners.len(), gap2)
             },
@@ -598,21 +594,40 @@ fn wall_forces(
     out: &mut [[f64; 3]],
     counted: impl Fn(usize) -> bool + Sync,
 ) -> usize {
-    let Some((lo, hi)) = bx.walls else {
+    let Some(walls) = bx.walls else {
         return 0;
     };
     out.par_iter_mut()
         .zip(pos.par_iter())
         .enumerate()
         .map(|(i, (f, x))| {
-            let (ml, mh) = (
-                p.magnitude((x[2] - lo).max(1e-12)),
-                p.magnitude((hi - x[2]).max(1e-12)),
-            );
-            f[2] += ml - mh;
-            (counted(i) && (ml != 0.0 || mh != 0.0)) as usize
+            let (w, acts) = wall_term(x[2], walls, p);
+            f[2] += w;
+            (counted(i) && acts) as usize
         })
         .sum()
+}
+
+/// The z force of both walls at height `z` (the lower one's push up minus the upper one's
+/// push down) and whether either acts.
+#[inline]
+fn wall_term(z: f64, (lo, hi): (f64, f64), p: &ContactParams) -> (f64, bool) {
+    let (ml, mh) = (
+        p.magnitude((z - lo).max(1e-12)),
+        p.magnitude((hi - z).max(1e-12)),
+    );
+    (ml - mh, ml != 0.0 || mh != 0.0)
+}
+
+/// Adds the repulsion of a partner at difference `d` (x_i − x_j, squared length `r2` < δ0²)
+/// to `acc`: the one expression both contact paths sum, so that they agree bitwise.
+#[inline]
+fn add_pair(acc: &mut [f64; 3], d: &[f64; 3], r2: f64, p: &ContactParams) {
+    let r = r2.sqrt();
+    let m = p.magnitude(r);
+    for k in 0..3 {
+        acc[k] += m * d[k] / r;
+    }
 }
 
 /// The skin of the serial runs' [`ContactList`] (Δx): the list holds the pairs within
@@ -644,9 +659,8 @@ pub struct ContactList {
     nodes: Vec<u32>,
     start: Vec<usize>,
     partners: Vec<u32>,
-    /// Builds and evaluations so far.
+    /// Builds so far.
     pub builds: u64,
-    pub steps: u64,
 }
 
 impl ContactList {
@@ -664,7 +678,6 @@ impl ContactList {
             start: vec![0],
             partners: Vec::new(),
             builds: 0,
-            steps: 0,
         }
     }
 
@@ -686,13 +699,8 @@ impl ContactList {
 
     /// The nodes with a partner within the reach at the last build, and the pairs listed
     /// (each counted from both ends).
-    pub fn len(&self) -> (usize, usize) {
+    pub fn listed(&self) -> (usize, usize) {
         (self.nodes.len(), self.partners.len())
-    }
-
-    /// Whether the list holds no pairs.
-    pub fn is_empty(&self) -> bool {
-        self.partners.is_empty()
     }
 
     fn build(&mut self, pos: &[[f64; 3]], owner: &[u32], bx: &ContactBox, reach: f64) {
@@ -744,22 +752,11 @@ impl ContactList {
     ) -> ContactStats {
         assert_eq!(pos.len(), owner.len());
         assert_eq!(pos.len(), out.len());
-        self.steps += 1;
         let reach = p.range + self.skin;
         // One pass over every node: the wall force into `out` (as `contact_forces` leaves it
         // on a node without partners, 0 + the wall term), and whether the node moved too far
         // for the list (a non-finite node counts as moved).
-        let walls = bx.walls;
-        let wall = |z: f64| match walls {
-            Some((lo, hi)) => {
-                let (ml, mh) = (
-                    p.magnitude((z - lo).max(1e-12)),
-                    p.magnitude((hi - z).max(1e-12)),
-                );
-                (ml - mh, ml != 0.0 || mh != 0.0)
-            }
-            None => (0.0, false),
-        };
+        let wall = |z: f64| bx.walls.map_or((0.0, false), |w| wall_term(z, w, p));
         let other = self.other(pos, owner, bx, reach);
         let (at, lim2) = (&self.at, self.limit2());
         let (wall_nodes, moved) = out
@@ -794,11 +791,7 @@ impl ContactList {
                     if r2 < range2 {
                         n += 1;
                         gap2 = gap2.min(r2);
-                        let r = r2.sqrt();
-                        let m = p.magnitude(r);
-                        for k in 0..3 {
-                            acc[k] += m * d[k] / r;
-                        }
+                        add_pair(&mut acc, &d, r2, p);
                     }
                 }
                 (acc, n, gap2)
@@ -809,7 +802,7 @@ impl ContactList {
             let i = i as usize;
             // the pairs' sum, then the wall term added to it, as `contact_forces` does
             out[i] = r.0;
-            if walls.is_some() {
+            if bx.walls.is_some() {
                 out[i][2] += wall(pos[i][2]).0;
             }
             s.pair_ends += r.1;
